@@ -1,0 +1,1 @@
+//! Reading and writing SMPL model files (`.npz`, `.pkl`).

@@ -1,0 +1,20 @@
+//! The SMPL body model: loading, a built-in model, and a batched forward pass with its exact
+//! reverse-mode gradient.
+//!
+//! The forward pass follows the smplx package equation for equation (shape blend shapes, joint
+//! regression from the shaped template, Rodrigues, pose blend shapes, kinematic chain, linear
+//! blend skinning, extra keypoints, translation), so real SMPL files give the same vertices as
+//! smplx.
+//!
+//! (Crate docs and example are completed with the forward pass.)
+
+mod body_model;
+mod builtin;
+mod error;
+mod io;
+mod model;
+
+pub use body_model::BodyModel;
+pub use error::{Result, SmplError};
+pub use model::{ModelData, NUM_POSE_BLEND};
+pub use mocap_types::{NUM_JOINTS, SMPL_JOINT_NAMES, SMPL_PARENTS};
