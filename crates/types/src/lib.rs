@@ -14,5 +14,7 @@
 //! ```
 
 mod body;
+mod crop;
 
 pub use body::{BodyParams, NUM_BODY_JOINTS, NUM_JOINTS, POSE_DIM, SMPL_JOINT_NAMES, SMPL_PARENTS};
+pub use crop::{Crop, CropError};
