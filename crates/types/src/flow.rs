@@ -247,10 +247,10 @@ mod tests {
         let err = FlowField::decode_flo(&long, "long.flo").unwrap_err();
         assert!(matches!(err, FloError::TrailingBytes { extra: 1, .. }), "{err}");
 
-        for (w, h) in [(-1, 3), (0, 3), (4, 0), (1 << 20, 1), (60_000, 60_000)] {
+        for (w, h) in [(-1i32, 3i32), (0, 3), (4, 0), (1 << 20, 1), (60_000, 60_000)] {
             let mut absurd = good.clone();
-            absurd[4..8].copy_from_slice(&(w as i32).to_le_bytes());
-            absurd[8..12].copy_from_slice(&(h as i32).to_le_bytes());
+            absurd[4..8].copy_from_slice(&w.to_le_bytes());
+            absurd[8..12].copy_from_slice(&h.to_le_bytes());
             let err = FlowField::decode_flo(&absurd, "absurd.flo").unwrap_err();
             assert!(matches!(err, FloError::AbsurdSize { .. }), "{w} x {h}: {err}");
             assert!(err.to_string().contains("absurd.flo"));

@@ -28,6 +28,7 @@
 //! ```
 
 mod body;
+mod crop;
 mod error;
 mod flow;
 mod grid;
@@ -35,6 +36,7 @@ mod keypoints;
 mod mask;
 
 pub use body::{BodyParams, NUM_BODY_JOINTS, NUM_JOINTS, POSE_DIM, SMPL_JOINT_NAMES, SMPL_PARENTS};
+pub use crop::{Crop, CropError};
 pub use error::{FieldError, FloError};
 pub use flow::{FlowField, FLO_MAGIC, MAX_FLO_PIXELS, MAX_FLO_SIDE};
 pub use grid::ImageGrid;
