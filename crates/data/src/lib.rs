@@ -1,5 +1,14 @@
-//! Data (skeleton; filled by issue 5).
+//! Synthetic SURREAL-like data, detector-like noise, on-disk dataset formats and loaders.
 //!
-//! This crate will hold the deterministic SURREAL-like synthetic sequence generator, the
-//! detector-like noise models, the documented on-disk dataset format, and loaders for SURREAL
-//! clips and video folders. Nothing is implemented yet.
+//! ```
+//! use mocap_data::motion::{sample_motion, MotionConfig};
+//! use mocap_data::rng::Rng;
+//!
+//! let frames = sample_motion(&mut Rng::new(7), &MotionConfig::default(), 60);
+//! assert_eq!(frames.len(), 60);
+//! assert_eq!(frames[0].pose.len(), 72);
+//! ```
+
+pub mod motion;
+pub mod rng;
+pub mod rot;
