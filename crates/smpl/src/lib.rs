@@ -16,5 +16,6 @@ mod model;
 
 pub use body_model::BodyModel;
 pub use error::{Result, SmplError};
+pub use io::{LoadOptions, DEFAULT_NUM_BETAS};
 pub use model::{ModelData, NUM_POSE_BLEND};
 pub use mocap_types::{NUM_JOINTS, SMPL_JOINT_NAMES, SMPL_PARENTS};

@@ -1,0 +1,110 @@
+//! `.npz` archives: a zip of `.npy` members named `<key>.npy`.
+
+use super::{bad_array, format_error, npy, ArraySource, RawArray};
+use crate::error::{Result, SmplError};
+use crate::model::{ModelData, NUM_POSE_BLEND};
+use mocap_types::NUM_JOINTS;
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use zip::result::ZipError;
+
+/// Largest member accepted (the full SMPL model's largest array, `posedirs` in `f8`, is 34 MB).
+const MAX_MEMBER_BYTES: u64 = 1 << 30;
+
+/// An `.npz` file opened for reading.
+pub(crate) struct NpzSource {
+    path: PathBuf,
+    zip: zip::ZipArchive<BufReader<File>>,
+}
+
+impl NpzSource {
+    /// Opens `path` and reads the zip directory.
+    pub(crate) fn open(path: &Path) -> Result<Self> {
+        let file = File::open(path).map_err(|source| SmplError::Io { path: path.to_path_buf(), source })?;
+        let zip = zip::ZipArchive::new(BufReader::new(file)).map_err(|e| {
+            format_error(path, format!("not a valid .npz (an .npz is a zip archive of .npy arrays; the file is not a zip or is truncated): {e}"))
+        })?;
+        Ok(Self { path: path.to_path_buf(), zip })
+    }
+
+    /// Reads member `name` completely, with bounded memory.
+    fn read_member(&mut self, key: &str, name: &str) -> Result<Vec<u8>> {
+        let path = &self.path;
+        let member_err = |e: &dyn std::fmt::Display| format_error(path, format!("member `{name}` (key `{key}`) is corrupt or truncated: {e}"));
+        let entry = self.zip.by_name(name).map_err(|e| member_err(&e))?;
+        let size = entry.size();
+        if size > MAX_MEMBER_BYTES {
+            return Err(bad_array(path, key, format!("member `{name}` is {size} bytes, more than the {MAX_MEMBER_BYTES} accepted")));
+        }
+        let mut buf = Vec::with_capacity(size.min(1 << 26) as usize);
+        entry.take(size + 1).read_to_end(&mut buf).map_err(|e| member_err(&e))?;
+        if buf.len() as u64 != size {
+            return Err(member_err(&format!("expected {size} bytes, got {}", buf.len())));
+        }
+        Ok(buf)
+    }
+}
+
+impl ArraySource for NpzSource {
+    fn take(&mut self, key: &str) -> Result<RawArray> {
+        // numpy names members `<key>.npy`; accept a bare `<key>` too.
+        let with_ext = format!("{key}.npy");
+        let name = [with_ext.as_str(), key]
+            .into_iter()
+            .find(|n| self.zip.index_for_name(n).is_some())
+            .ok_or_else(|| SmplError::MissingKey { path: self.path.clone(), key: key.to_string() })?
+            .to_string();
+        let bytes = self.read_member(key, &name)?;
+        npy::decode(&bytes).map_err(|m| bad_array(&self.path, key, m))
+    }
+}
+
+/// Writes `data` as an SMPL `.npz`, atomically (temporary file in the same folder, then rename).
+pub(crate) fn save(path: &Path, data: &ModelData) -> Result<()> {
+    let v = data.num_vertices();
+    let mut kintree = vec![0i64; 2 * NUM_JOINTS];
+    for (k, &p) in data.parents.iter().enumerate() {
+        // The official files store the root's parent as uint32(-1).
+        kintree[k] = if p < 0 { i64::from(u32::MAX) } else { i64::from(p) };
+        kintree[NUM_JOINTS + k] = k as i64;
+    }
+    let faces: Vec<u32> = data.faces.iter().flatten().copied().collect();
+    let members: [(&str, Vec<u8>); 7] = [
+        ("v_template", npy::encode(&[v, 3], &data.v_template)),
+        ("shapedirs", npy::encode(&[v, 3, data.num_betas], &data.shapedirs)),
+        ("posedirs", npy::encode(&[v, 3, NUM_POSE_BLEND], &data.posedirs)),
+        ("J_regressor", npy::encode(&[NUM_JOINTS, v], &data.j_regressor)),
+        ("weights", npy::encode(&[v, NUM_JOINTS], &data.weights)),
+        ("kintree_table", npy::encode(&[2, NUM_JOINTS], &kintree)),
+        ("f", npy::encode(&[data.faces.len(), 3], &faces)),
+    ];
+
+    let io_err = |source: std::io::Error| SmplError::Io { path: path.to_path_buf(), source };
+    let zip_err = |e: ZipError| format_error(path, format!("writing the archive failed: {e}"));
+    let file_name = path
+        .file_name()
+        .ok_or_else(|| format_error(path, "the path has no file name"))?
+        .to_string_lossy();
+    let tmp = path.with_file_name(format!(".{file_name}.{}.tmp", std::process::id()));
+    let write = || -> Result<()> {
+        let file = File::create(&tmp).map_err(io_err)?;
+        let mut zip = zip::ZipWriter::new(BufWriter::new(file));
+        let options = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Stored)
+            .large_file(members.iter().map(|(_, b)| b.len()).sum::<usize>() >= u32::MAX as usize);
+        for (key, bytes) in &members {
+            zip.start_file(format!("{key}.npy"), options).map_err(zip_err)?;
+            zip.write_all(bytes).map_err(io_err)?;
+        }
+        let writer = zip.finish().map_err(zip_err)?;
+        let file = writer.into_inner().map_err(|e| io_err(e.into_error()))?;
+        file.sync_all().map_err(io_err)?;
+        std::fs::rename(&tmp, path).map_err(io_err)
+    };
+    let result = write();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
