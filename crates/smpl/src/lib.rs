@@ -8,13 +8,21 @@
 //!
 //! (Crate docs and example are completed with the forward pass.)
 
+mod blend;
 mod body_model;
 mod builtin;
 mod error;
+mod forward;
 mod io;
 mod model;
+mod rodrigues;
+mod vjp;
+mod workspace;
 
-pub use body_model::BodyModel;
+pub use body_model::{BodyModel, EXTRA_KEYPOINT_NAMES, SMPLH_EXTRA_VERTEX_IDS};
+pub use forward::{ForwardInput, Output, Pose};
+pub use vjp::Gradients;
+pub use workspace::Workspace;
 pub use error::{Result, SmplError};
 pub use io::{LoadOptions, DEFAULT_NUM_BETAS};
 pub use model::{ModelData, NUM_POSE_BLEND};
