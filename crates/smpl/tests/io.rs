@@ -521,3 +521,12 @@ fn fuzz_npz_quick() {
 fn fuzz_npz_long() {
     fuzz(&std::fs::read(data_path("small_model.npz")).unwrap(), "f.npz", 5000, 12345);
 }
+
+// ---------- pickles ----------
+
+#[test]
+fn small_pkl_equals_small_npz() {
+    let pkl = BodyModel::from_pkl(data_path("small_model.pkl")).unwrap();
+    assert_eq!(pkl.data(), small().data());
+    assert_eq!(BodyModel::load(data_path("small_model.pkl")).unwrap().data(), small().data());
+}

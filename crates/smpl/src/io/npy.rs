@@ -252,33 +252,33 @@ pub(crate) fn decode(bytes: &[u8]) -> Result<RawArray, String> {
         return Err("truncated .npy header".into());
     }
     let (descr, fortran, shape) = parse_header(&bytes[text_start..data_start])?;
-    let dtype = parse_descr(&descr)?;
+    from_raw(&descr, &shape, fortran, &bytes[data_start..])
+}
+
+/// Builds an array from a numpy type string, a shape and raw element bytes (as in a pickled
+/// ndarray), checking that the byte count matches.
+pub(crate) fn from_raw(descr: &str, shape: &[u64], fortran: bool, data: &[u8]) -> Result<RawArray, String> {
+    let dtype = parse_descr(descr)?;
     let count = shape
         .iter()
         .try_fold(1u64, |acc, &d| acc.checked_mul(d))
         .and_then(|n| usize::try_from(n).ok())
         .ok_or_else(|| format!("shape {shape:?} is too large"))?;
     let want = count.checked_mul(dtype.size).ok_or_else(|| format!("shape {shape:?} is too large"))?;
-    let data = &bytes[data_start..];
-    if data.len() < want {
+    if data.len() != want {
         return Err(format!(
-            "truncated: shape {shape:?} of '{descr}' needs {want} bytes of data, found {}",
-            data.len()
-        ));
-    }
-    if data.len() > want {
-        return Err(format!(
-            "shape {shape:?} of '{descr}' needs {want} bytes of data, found {} (trailing bytes)",
-            data.len()
+            "shape {shape:?} of '{descr}' needs {want} bytes of data, found {}{}",
+            data.len(),
+            if data.len() < want { " (truncated)" } else { "" }
         ));
     }
     let shape: Vec<usize> = shape.iter().map(|&d| d as usize).collect();
     let elems = decode_elems(data, dtype);
     let elems = if fortran && shape.len() > 1 { fortran_to_c(elems, &shape) } else { elems };
-    Ok(RawArray { shape, elems, dtype: descr })
+    Ok(RawArray { shape, elems, dtype: descr.to_string() })
 }
 
-/// Reads `N` bytes at element `i` in the given byte order.
+/// The first `N` bytes of `chunk` as a little-endian word (reversed from big-endian).
 #[inline]
 fn word<const N: usize>(chunk: &[u8], big: bool) -> [u8; N] {
     let mut b = [0u8; N];
