@@ -9,6 +9,9 @@
 //! assert_eq!(frames[0].pose.len(), 72);
 //! ```
 
+pub mod keypoints;
 pub mod motion;
+pub mod noise;
 pub mod rng;
 pub mod rot;
+pub mod sampling;
