@@ -530,3 +530,71 @@ fn small_pkl_equals_small_npz() {
     assert_eq!(pkl.data(), small().data());
     assert_eq!(BodyModel::load(data_path("small_model.pkl")).unwrap().data(), small().data());
 }
+
+fn pickle_path(name: &str) -> PathBuf {
+    data_path("pickle").join(name)
+}
+
+#[test]
+fn every_pickle_flavour_gives_the_npz_model() {
+    // Written by scripts/make_pickle_fixtures.py: the same tiny model (4 vertices, 3 betas).
+    let want = BodyModel::from_npz(pickle_path("tiny.npz")).unwrap();
+    assert_eq!(want.num_betas(), 3);
+    for name in ["tiny_p0", "tiny_p1", "tiny_p2", "tiny_p3", "tiny_p4", "tiny_p5", "tiny_py2", "tiny_odd"] {
+        let got = BodyModel::load(pickle_path(&format!("{name}.pkl"))).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(got.data(), want.data(), "{name}");
+    }
+}
+
+#[test]
+fn chumpy_arrays_give_a_conversion_recipe() {
+    let path = pickle_path("tiny_chumpy.pkl");
+    let err = BodyModel::from_pkl(&path).unwrap_err();
+    assert_bad(&err, "shapedirs", "chumpy.ch.Ch", &path);
+    let text = err.to_string();
+    assert!(text.contains("np.savez") && text.contains("pickle.load"), "{text}");
+}
+
+#[test]
+fn bad_pickles_are_typed_errors() {
+    let dir = TempDir::new("badpkl");
+    let bytes = std::fs::read(data_path("small_model.pkl")).unwrap();
+    for cut in [0, 1, 2, 100, bytes.len() / 3, bytes.len() - 1] {
+        let path = dir.file("cut.pkl");
+        std::fs::write(&path, &bytes[..cut]).unwrap();
+        let err = BodyModel::from_pkl(&path).unwrap_err();
+        assert!(matches!(&err, SmplError::Format { path: p, message } if p == &path && message.contains("truncated")), "cut {cut}: {err}");
+    }
+    // Not a pickle at all.
+    let path = dir.file("text.pkl");
+    std::fs::write(&path, "v_template = [1, 2, 3]\n").unwrap();
+    assert!(matches!(BodyModel::from_pkl(&path).unwrap_err(), SmplError::Format { .. }));
+    // A pickle of something other than a dict.
+    std::fs::write(&path, b"\x80\x02K\x05.").unwrap();
+    let err = BodyModel::from_pkl(&path).unwrap_err();
+    assert!(err.to_string().contains("not a dict"), "{err}");
+    // A dict without the arrays: {'v_template': 1.5}
+    std::fs::write(&path, b"\x80\x02}q\x00X\x0a\x00\x00\x00v_templateq\x01G?\xf8\x00\x00\x00\x00\x00\x00s.").unwrap();
+    assert_bad(&BodyModel::from_pkl(&path).unwrap_err(), "v_template", "expected a numpy array, found a float", &path);
+    // An unknown class where an array should be: opaque, never executed.
+    std::fs::write(&path, b"\x80\x02}X\x0a\x00\x00\x00v_templatecos\nsystem\nX\x02\x00\x00\x00lsq\x00\x85Rs.").unwrap();
+    assert_bad(&BodyModel::from_pkl(&path).unwrap_err(), "v_template", "os.system", &path);
+    // A dict missing a key.
+    std::fs::write(&path, b"\x80\x02}X\x03\x00\x00\x00fooK\x01s.").unwrap();
+    assert!(matches!(BodyModel::from_pkl(&path).unwrap_err(), SmplError::MissingKey { key, .. } if key == "v_template"));
+}
+
+#[test]
+fn fuzz_pkl_quick() {
+    fuzz(&std::fs::read(data_path("small_model.pkl")).unwrap(), "f.pkl", 100, 0xD1B5_4A32_D192_ED03);
+    fuzz(&std::fs::read(pickle_path("tiny_p0.pkl")).unwrap(), "f0.pkl", 100, 77);
+}
+
+#[test]
+#[ignore = "long fuzz run; run by hand with --ignored --release"]
+fn fuzz_pkl_long() {
+    fuzz(&std::fs::read(data_path("small_model.pkl")).unwrap(), "f.pkl", 3000, 4242);
+    for name in ["tiny_p0", "tiny_p1", "tiny_p2", "tiny_p5", "tiny_py2", "tiny_odd"] {
+        fuzz(&std::fs::read(pickle_path(&format!("{name}.pkl"))).unwrap(), "t.pkl", 1000, 99);
+    }
+}

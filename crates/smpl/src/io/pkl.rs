@@ -700,11 +700,53 @@ impl PklSource {
             let state = state.as_ref().or_else(|| args.get(2)).ok_or_else(|| self.bad(key, format!("{class} without a state")))?;
             return self.sparse_to_dense(key, class, state);
         }
+        self.plain_array(key, v)
+    }
+
+    /// Converts a pickled numpy array (protocols 0-4: `_reconstruct` + state; protocol 5:
+    /// `_frombuffer`).
+    fn plain_array(&self, key: &str, v: &Value) -> Result<RawArray> {
+        let Some(Obj::Call { func, args, state, .. }) = self.obj(v) else {
+            return Err(self.bad(key, format!("expected a numpy array, found {}", v.kind())));
+        };
         if func.is("numpy.core.multiarray", "_reconstruct") || func.is("numpy._core.multiarray", "_reconstruct") {
             let state = state.as_ref().ok_or_else(|| self.bad(key, "numpy array without a state"))?;
             return self.ndarray(key, state);
         }
-        Err(self.bad(key, format!("expected a numpy array, found a {class} object")))
+        if func.is("numpy.core.numeric", "_frombuffer") || func.is("numpy._core.numeric", "_frombuffer") {
+            return self.frombuffer(key, args);
+        }
+        Err(self.bad(key, format!("expected a numpy array, found a {} object", Self::class_of(func, args))))
+    }
+
+    /// The dimensions in a shape tuple.
+    fn shape_of(&self, v: &Value) -> Option<Vec<u64>> {
+        self.tuple(v)?
+            .iter()
+            .map(|d| match d {
+                Value::Int(n) => u64::try_from(*n).ok(),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// A numpy array pickled with protocol 5: `_frombuffer(buffer, dtype, shape, order)`.
+    fn frombuffer(&self, key: &str, args: &[Value]) -> Result<RawArray> {
+        let bad = |m: &str| self.bad(key, format!("malformed pickled numpy array: {m}"));
+        let [buf, dtype, shape, order] = args else {
+            return Err(bad("_frombuffer needs 4 arguments"));
+        };
+        let Value::Bytes(raw) = buf else {
+            return Err(bad("the buffer is not a byte string (out-of-band buffers are not supported)"));
+        };
+        let descr = self.dtype_descr(dtype).ok_or_else(|| bad("the dtype is not a numpy.dtype"))?;
+        let shape = self.shape_of(shape).ok_or_else(|| bad("the shape is not a tuple of sizes"))?;
+        let fortran = match order.text() {
+            Some("C") => false,
+            Some("F") => true,
+            _ => return Err(bad("the order is neither 'C' nor 'F'")),
+        };
+        npy::from_raw(&descr, &shape, fortran, raw).map_err(|m| self.bad(key, m))
     }
 
     /// A numpy array from its `__setstate__` tuple `([version,] shape, dtype, is_fortran, data)`.
@@ -716,16 +758,7 @@ impl PklSource {
             4 => st,
             n => return Err(bad(&format!("the state has {n} items, expected 4 or 5"))),
         };
-        let shape = self
-            .tuple(&st[0])
-            .ok_or_else(|| bad("the shape is not a tuple"))?
-            .iter()
-            .map(|d| match d {
-                Value::Int(n) => u64::try_from(*n).ok(),
-                _ => None,
-            })
-            .collect::<Option<Vec<u64>>>()
-            .ok_or_else(|| bad("the shape holds a non-integer or negative dimension"))?;
+        let shape = self.shape_of(&st[0]).ok_or_else(|| bad("the shape is not a tuple of sizes"))?;
         let descr = self.dtype_descr(&st[1]).ok_or_else(|| bad("the dtype is not a numpy.dtype"))?;
         let fortran = match st[2] {
             Value::Bool(b) => b,
@@ -834,18 +867,11 @@ impl PklSource {
 
     /// A plain numpy array inside another object (the parts of a sparse matrix).
     fn ndarray_field(&self, key: &str, v: &Value) -> Result<RawArray> {
-        match self.obj(v) {
-            Some(Obj::Call { func, state: Some(state), .. })
-                if func.is("numpy.core.multiarray", "_reconstruct") || func.is("numpy._core.multiarray", "_reconstruct") =>
-            {
-                let a = self.ndarray(key, state)?;
-                if a.shape.len() != 1 || a.elems.len() != a.shape[0] {
-                    return Err(self.bad(key, format!("sparse matrix part has shape {:?}, expected 1-D", a.shape)));
-                }
-                Ok(a)
-            }
-            _ => Err(self.bad(key, "a sparse matrix part is not a numpy array")),
+        let a = self.plain_array(key, v)?;
+        if a.shape.len() != 1 || a.elems.len() != a.shape[0] {
+            return Err(self.bad(key, format!("sparse matrix part has shape {:?}, expected 1-D", a.shape)));
         }
+        Ok(a)
     }
 }
 
