@@ -9,9 +9,13 @@
 //! assert_eq!(frames[0].pose.len(), 72);
 //! ```
 
+pub mod error;
+pub mod format;
 pub mod keypoints;
 pub mod motion;
 pub mod noise;
 pub mod rng;
 pub mod rot;
 pub mod sampling;
+
+pub use error::{DataError, Result};

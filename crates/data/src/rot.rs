@@ -125,13 +125,9 @@ mod tests {
 
     #[test]
     fn axis_angle_round_trips() {
-        for e in [
-            [0.1, -0.4, 0.7],
-            [0.0, 0.0, 0.0],
-            [1.5, 0.2, -1.0],
-            [3.1, 0.0, 0.0],
-            [0.0, 3.1, 0.2],
-        ] {
+        for e in
+            [[0.1, -0.4, 0.7], [0.0, 0.0, 0.0], [1.5, 0.2, -1.0], [3.1, 0.0, 0.0], [0.0, 3.1, 0.2]]
+        {
             let m = euler_xyz(e);
             let r = to_axis_angle(&m);
             assert!(close(&from_axis_angle(r), &m, 1e-9), "{e:?}");
