@@ -1,0 +1,457 @@
+//! Parsing and validating a pipeline before anything runs.
+
+use crate::error::{Location, PipelineError};
+use crate::ports::{Port, Signature};
+use crate::schema::{NodeKind, PipelineSpec, Projection, Schedule};
+use crate::source::SourceText;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// A resolved edge: output `from.from_port` feeds input `to.to_port`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Edge {
+    /// Producing node id.
+    pub from: String,
+    /// Its output port.
+    pub from_port: &'static str,
+    /// Consuming node id.
+    pub to: String,
+    /// Its input port.
+    pub to_port: &'static str,
+}
+
+/// A pipeline that parsed and passed every check: it can run.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    /// The file it came from.
+    pub file: PathBuf,
+    /// The pipeline's name (its `name`, else the file stem).
+    pub name: String,
+    /// The parsed file.
+    pub spec: PipelineSpec,
+    /// Every edge, resolved to typed ports.
+    pub edges: Vec<Edge>,
+    /// Node ids in an order where every node comes after all that feed it (ties by id).
+    pub order: Vec<String>,
+}
+
+impl Pipeline {
+    /// Reads and validates a pipeline file.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, PipelineError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| PipelineError {
+            file: path.to_path_buf(),
+            location: None,
+            message: format!("cannot read the pipeline: {e}"),
+            hint: None,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates pipeline text; `file` names it in errors.
+    pub fn parse(text: &str, file: impl AsRef<Path>) -> Result<Self, PipelineError> {
+        let file = file.as_ref().to_path_buf();
+        use ron::extensions::Extensions;
+        let options = ron::Options::default().with_default_extension(
+            Extensions::IMPLICIT_SOME | Extensions::UNWRAP_VARIANT_NEWTYPES,
+        );
+        let spec: PipelineSpec = options.from_str(text).map_err(|e| PipelineError {
+            file: file.clone(),
+            location: Some(Location { line: e.span.start.line, col: e.span.start.col }),
+            message: e.code.to_string(),
+            hint: parse_hint(&e.code),
+        })?;
+        let checker = Checker { file: &file, src: SourceText::new(text), spec: &spec };
+        let edges = checker.edges()?;
+        checker.settings()?;
+        let order = checker.order(&edges)?;
+        checker.schedule()?;
+        let name = spec.name.clone().unwrap_or_else(|| {
+            file.file_stem().map_or_else(|| "pipeline".into(), |s| s.to_string_lossy().into_owned())
+        });
+        Ok(Self { file, name, spec, edges, order })
+    }
+}
+
+fn parse_hint(code: &ron::Error) -> Option<String> {
+    let text = code.to_string();
+    if text.contains("variant") {
+        Some("node kinds are written `Kind(setting: value, ...)`; see pipelines/README.md for the list".into())
+    } else if text.contains("field") {
+        Some("see pipelines/README.md for each node kind's settings".into())
+    } else {
+        None
+    }
+}
+
+struct Checker<'a> {
+    file: &'a Path,
+    src: SourceText<'a>,
+    spec: &'a PipelineSpec,
+}
+
+impl Checker<'_> {
+    fn error(&self, at: Option<usize>, message: String, hint: Option<String>) -> PipelineError {
+        PipelineError {
+            file: self.file.to_path_buf(),
+            location: at.map(|offset| self.src.location(offset)),
+            message,
+            hint,
+        }
+    }
+
+    /// Byte offset of node `id`'s key in the `nodes` map.
+    fn node_at(&self, id: &str) -> Option<usize> {
+        let nodes = self.src.find_field(0, "nodes").unwrap_or(0);
+        self.src.find_map_key(nodes, id)
+    }
+
+    fn edges(&self) -> Result<Vec<Edge>, PipelineError> {
+        let mut edges = Vec::new();
+        for (id, node) in &self.spec.nodes {
+            let node_at = self.node_at(id);
+            let sig = node.kind.signature();
+            let inputs_at = node_at.and_then(|at| self.src.find_field(at, "inputs"));
+            for (port, source) in &node.inputs {
+                let port_at = inputs_at.and_then(|at| self.src.find_map_key(at, port)).or(node_at);
+                let Some(input) = find_port(sig.inputs, port) else {
+                    return Err(self.error(
+                        port_at,
+                        format!("node `{id}` ({}) has no input `{port}`", node.kind.name()),
+                        Some(port_hint(port, sig.inputs, "inputs")),
+                    ));
+                };
+                let source_at = port_at.and_then(|at| self.src.find_string(at, source)).or(port_at);
+                let Some((from, from_port)) = source.split_once('.') else {
+                    return Err(self.error(
+                        source_at,
+                        format!(
+                            "input `{id}.{port}` comes from `{source}`, which is not `node.port`"
+                        ),
+                        Some(
+                            "write the producing node's id and output port, e.g. \"net.params\""
+                                .into(),
+                        ),
+                    ));
+                };
+                let Some(producer) = self.spec.nodes.get(from) else {
+                    let ids: Vec<&str> = self.spec.nodes.keys().map(String::as_str).collect();
+                    return Err(self.error(
+                        source_at,
+                        format!("input `{id}.{port}` comes from unknown node `{from}`"),
+                        Some(name_hint(from, &ids, "nodes")),
+                    ));
+                };
+                let out_sig = producer.kind.signature();
+                let Some(output) = find_port(out_sig.outputs, from_port) else {
+                    return Err(self.error(
+                        source_at,
+                        format!(
+                            "node `{from}` ({}) has no output `{from_port}`",
+                            producer.kind.name()
+                        ),
+                        Some(port_hint(from_port, out_sig.outputs, "outputs")),
+                    ));
+                };
+                if output.ty != input.ty {
+                    return Err(self.error(
+                        source_at,
+                        format!(
+                            "`{source}` carries {} but input `{id}.{port}` takes {}",
+                            output.ty, input.ty
+                        ),
+                        Some(outputs_of_type(self.spec, input)),
+                    ));
+                }
+                edges.push(Edge {
+                    from: from.to_string(),
+                    from_port: output.name,
+                    to: id.clone(),
+                    to_port: input.name,
+                });
+            }
+            if let Some(missing) =
+                sig.inputs.iter().find(|p| p.required && !node.inputs.contains_key(p.name))
+            {
+                return Err(self.error(
+                    inputs_at.or(node_at),
+                    format!(
+                        "node `{id}` ({}) needs input `{}` ({})",
+                        node.kind.name(),
+                        missing.name,
+                        missing.ty
+                    ),
+                    Some(outputs_of_type(self.spec, missing)),
+                ));
+            }
+        }
+        Ok(edges)
+    }
+
+    fn settings(&self) -> Result<(), PipelineError> {
+        for (id, node) in &self.spec.nodes {
+            if let Some((field, problem)) = settings_problem(&node.kind) {
+                let node_at = self.node_at(id);
+                let at = node_at.and_then(|at| self.src.find_field(at, field)).or(node_at);
+                return Err(self.error(
+                    at,
+                    format!("node `{id}` ({}): `{field}` {problem}", node.kind.name()),
+                    None,
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Kahn's algorithm with ties broken by id; a leftover node lies on or behind a cycle.
+    fn order(&self, edges: &[Edge]) -> Result<Vec<String>, PipelineError> {
+        let mut indegree: BTreeMap<&str, usize> =
+            self.spec.nodes.keys().map(|id| (id.as_str(), 0)).collect();
+        for e in edges {
+            *indegree.entry(e.to.as_str()).or_default() += 1;
+        }
+        let mut ready: std::collections::BTreeSet<&str> =
+            indegree.iter().filter(|(_, &d)| d == 0).map(|(&id, _)| id).collect();
+        let mut order = Vec::with_capacity(indegree.len());
+        while let Some(id) = ready.pop_first() {
+            order.push(id.to_string());
+            for e in edges.iter().filter(|e| e.from == id) {
+                let d = indegree.entry(e.to.as_str()).or_default();
+                *d -= 1;
+                if *d == 0 {
+                    ready.insert(e.to.as_str());
+                }
+            }
+        }
+        if order.len() == self.spec.nodes.len() {
+            return Ok(order);
+        }
+        let cycle = find_cycle(edges, &order);
+        let first = cycle.first().cloned().unwrap_or_default();
+        Err(self.error(
+            self.node_at(&first),
+            format!("the graph has a cycle: {}", cycle.join(" -> ")),
+            Some("a node's inputs must come from nodes that do not depend on it".into()),
+        ))
+    }
+
+    fn schedule(&self) -> Result<(), PipelineError> {
+        let kinds: Vec<&NodeKind> = self.spec.nodes.values().map(|n| &n.kind).collect();
+        let has = |f: fn(&NodeKind) -> bool| kinds.iter().any(|k| f(k));
+        let at = self.src.find_field(0, "schedule");
+        let fail = |message: &str, hint: &str| {
+            Err(self.error(at, message.to_string(), Some(hint.to_string())))
+        };
+        match &self.spec.schedule {
+            Schedule::Train { epochs, batch, learning_rate } => {
+                positive_usize("epochs", *epochs).map_err(|p| self.error(at, p, None))?;
+                positive_usize("batch", *batch).map_err(|p| self.error(at, p, None))?;
+                positive_f32("learning_rate", *learning_rate)
+                    .map_err(|p| self.error(at, p, None))?;
+                if !has(|k| matches!(k, NodeKind::Regressor(_))) || !has(NodeKind::is_loss) {
+                    return fail("a Train schedule needs a Regressor and at least one loss", "add a ParameterSupervision node fed by the regressor's params and the source's gt");
+                }
+            }
+            Schedule::Adapt { learning_rate, pairs_per_batch, .. } => {
+                positive_usize("pairs_per_batch", *pairs_per_batch)
+                    .map_err(|p| self.error(at, p, None))?;
+                positive_f32("learning_rate", *learning_rate)
+                    .map_err(|p| self.error(at, p, None))?;
+                if !has(|k| matches!(k, NodeKind::Regressor(_))) || !has(NodeKind::is_loss) {
+                    return fail(
+                        "an Adapt schedule needs a Regressor and at least one loss",
+                        "adaptation back-propagates the losses into the regressor's weights",
+                    );
+                }
+            }
+            Schedule::Optimize { learning_rate, .. } => {
+                positive_f32("learning_rate", *learning_rate)
+                    .map_err(|p| self.error(at, p, None))?;
+                if !has(|k| matches!(k, NodeKind::FreeParameters(_))) || !has(NodeKind::is_loss) {
+                    return fail(
+                        "an Optimize schedule needs FreeParameters and at least one loss",
+                        "direct optimisation minimises the losses over free per-frame parameters",
+                    );
+                }
+            }
+            Schedule::Evaluate => {}
+        }
+        Ok(())
+    }
+}
+
+fn find_port<'p>(ports: &'p [Port], name: &str) -> Option<&'p Port> {
+    ports.iter().find(|p| p.name == name)
+}
+
+fn port_hint(name: &str, ports: &[Port], what: &str) -> String {
+    let names: Vec<&str> = ports.iter().map(|p| p.name).collect();
+    name_hint(name, &names, what)
+}
+
+fn name_hint(name: &str, names: &[&str], what: &str) -> String {
+    if names.is_empty() {
+        return format!("it has no {what}");
+    }
+    let best =
+        names.iter().min_by_key(|n| edit_distance(name, n)).filter(|n| edit_distance(name, n) <= 2);
+    match best {
+        Some(b) => format!("did you mean `{b}`? {what}: {}", names.join(", ")),
+        None => format!("{what}: {}", names.join(", ")),
+    }
+}
+
+/// A hint listing the outputs in the pipeline that could feed `input`.
+fn outputs_of_type(spec: &PipelineSpec, input: &Port) -> String {
+    let candidates: Vec<String> = spec
+        .nodes
+        .iter()
+        .flat_map(|(id, n)| {
+            let Signature { outputs, .. } = n.kind.signature();
+            outputs.iter().filter(|p| p.ty == input.ty).map(move |p| format!("\"{id}.{}\"", p.name))
+        })
+        .collect();
+    if candidates.is_empty() {
+        format!("no node in this pipeline produces {}", input.ty)
+    } else {
+        format!("outputs of type {}: {}", input.ty, candidates.join(", "))
+    }
+}
+
+/// Levenshtein distance, for "did you mean" hints.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut diag = row[0];
+        row[0] = i + 1;
+        for (j, &cb) in b.iter().enumerate() {
+            let next = (diag + usize::from(ca != cb)).min(row[j] + 1).min(row[j + 1] + 1);
+            diag = row[j + 1];
+            row[j + 1] = next;
+        }
+    }
+    row[b.len()]
+}
+
+/// One cycle among the nodes Kahn's algorithm could not order, as a closed path of ids.
+fn find_cycle(edges: &[Edge], ordered: &[String]) -> Vec<String> {
+    let left: Vec<&str> =
+        edges.iter().map(|e| e.to.as_str()).filter(|id| !ordered.iter().any(|o| o == id)).collect();
+    let Some(&start) = left.iter().min() else { return Vec::new() };
+    // Every unordered node has an unordered predecessor; walking predecessors must revisit one.
+    let mut path = vec![start];
+    loop {
+        let cur = path[path.len() - 1];
+        let Some(prev) = edges
+            .iter()
+            .filter(|e| e.to == cur && left.contains(&e.from.as_str()))
+            .map(|e| e.from.as_str())
+            .min()
+        else {
+            return path.iter().rev().map(|s| s.to_string()).collect();
+        };
+        if let Some(i) = path.iter().position(|&p| p == prev) {
+            let mut cycle: Vec<String> = path[i..].iter().rev().map(|s| s.to_string()).collect();
+            let first =
+                cycle.iter().enumerate().min_by_key(|(_, id)| id.as_str()).map_or(0, |(k, _)| k);
+            cycle.rotate_left(first);
+            cycle.push(cycle[0].clone());
+            return cycle;
+        }
+        path.push(prev);
+    }
+}
+
+fn positive_usize(field: &str, v: usize) -> Result<(), String> {
+    if v == 0 {
+        Err(format!("`{field}` must be at least 1"))
+    } else {
+        Ok(())
+    }
+}
+
+fn positive_f32(field: &str, v: f32) -> Result<(), String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("`{field}` must be a positive finite number, got {v}"))
+    }
+}
+
+/// The first out-of-range setting of a node: (field, what is wrong).
+fn settings_problem(kind: &NodeKind) -> Option<(&'static str, String)> {
+    let weight = |w: f32| {
+        (!(w.is_finite() && w >= 0.0)).then(|| format!("must be finite and >= 0, got {w}"))
+    };
+    match kind {
+        NodeKind::SyntheticSequences(s) => {
+            if s.sequences == 0 {
+                return Some(("sequences", "must be at least 1".into()));
+            }
+            if s.frames < 2 {
+                return Some((
+                    "frames",
+                    format!("must be at least 2 (frame pairs), got {}", s.frames),
+                ));
+            }
+            if !(32..=1024).contains(&s.crop) {
+                return Some(("crop", format!("must be 32..=1024 pixels, got {}", s.crop)));
+            }
+            None
+        }
+        NodeKind::SurrealClips(s) => {
+            (s.max_frames == Some(0)).then(|| ("max_frames", "must be at least 1".into()))
+        }
+        NodeKind::Camera(c) => match c.projection {
+            Projection::FixedDepth(d) if !(d.is_finite() && d > 0.0) => Some((
+                "projection",
+                format!("FixedDepth needs a positive depth in metres, got {d}"),
+            )),
+            Projection::KnownFocal(f) if !(f.is_finite() && f > 0.0) => Some((
+                "projection",
+                format!("KnownFocal needs a positive focal length in pixels, got {f}"),
+            )),
+            _ => None,
+        },
+        NodeKind::KeypointLoss(s) => weight(s.weight).map(|p| ("weight", p)),
+        NodeKind::MotionLoss(s) => weight(s.weight).map(|p| ("weight", p)),
+        NodeKind::SegmentationLoss(s) => {
+            if let Some(p) = weight(s.weight) {
+                return Some(("weight", p));
+            }
+            if !(0.0..=1.0).contains(&s.alpha) {
+                return Some(("alpha", format!("must be in [0, 1], got {}", s.alpha)));
+            }
+            if !(s.scale > 0.0 && s.scale <= 1.0) {
+                return Some(("scale", format!("must be in (0, 1], got {}", s.scale)));
+            }
+            None
+        }
+        NodeKind::ParameterSupervision(s) => [
+            ("pose", s.pose),
+            ("shape", s.shape),
+            ("angles", s.angles),
+            ("translation", s.translation),
+            ("focal", s.focal),
+        ]
+        .into_iter()
+        .find_map(|(f, w)| weight(w).map(|p| (f, p))),
+        NodeKind::MeshWriter(s) | NodeKind::OverlayWriter(s) => {
+            (s.every == 0).then(|| ("every", "must be at least 1".into()))
+        }
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn edit_distance_counts_edits() {
+        assert_eq!(edit_distance("joints2d", "joints2d"), 0);
+        assert_eq!(edit_distance("jionts2d", "joints2d"), 2);
+        assert_eq!(edit_distance("", "abc"), 3);
+    }
+}
