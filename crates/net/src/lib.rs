@@ -1,5 +1,57 @@
-//! Regression network (skeleton; filled by issue 6).
+//! The paper's regression network (Tung et al., NIPS 2017) in dfdx, behind an API that names no
+//! dfdx type.
 //!
-//! This crate will hold the paper's CNN in dfdx (presets `paper` and `light`), a conv2d op on
-//! dfdx's gradient tape, supervised and external-gradient training steps, and safetensors
-//! checkpoints, behind an API that names no dfdx type. Nothing is implemented yet.
+//! A 128 x 128 crop (RGB and/or one Gaussian heat map per 2D keypoint, stacked as channels) goes
+//! through five blocks of (conv 5x5 stride 2, BatchNorm, LeakyReLU, conv 3x3 stride 1,
+//! BatchNorm, LeakyReLU) with channels doubling from the preset's base width, then three fully
+//! connected layers, to 69 body-pose values (23 joints, axis-angle), 10 betas, three camera
+//! angles, (tx, ty) and the focal length ([`OutputScaling`] documents the mapping).
+//!
+//! dfdx 0.13 has no convolution on stable Rust; this crate adds conv2d (im2col + AVX-512 GEMM),
+//! a fused BatchNorm + LeakyReLU and a dense layer as ops on dfdx's gradient tape
+//! (`Tape::add_backward_op`, `split_tape` / `put_tape`, `ghost()`,
+//! `Gradients::get_or_alloc_mut`). Activations are NHWC internally; images are given planar
+//! (channels x height x width per sample).
+//!
+//! Steps: [`Regressor::supervised_step`] (targets, weighted squared error, Adam);
+//! [`Regressor::forward_train`] + [`Regressor::apply_gradients`] for gradients that arrive from
+//! outside (d loss / d prediction per sample, injected as the upstream gradient of the output);
+//! [`Regressor::infer`] with frozen weights. [`BnMode`] chooses batch or frozen running
+//! statistics. Checkpoints are safetensors ([`Regressor::save`], [`Regressor::load`]).
+//!
+//! ```
+//! use mocap_net::{AdamConfig, BnMode, InputSpec, NetConfig, Preset, Regressor};
+//!
+//! let mut cfg = NetConfig::new(Preset::Tiny);
+//! cfg.input = InputSpec { rgb: true, heatmaps: 2, size: 32 };
+//! let mut net = Regressor::new(cfg)?;
+//! let images = vec![0.1f32; 4 * cfg.input.sample_len()]; // a batch of 4
+//!
+//! // Adaptation step: forward, gradients from the geometry chain, update.
+//! let fwd = net.forward_train(&images, BnMode::BatchStats)?;
+//! let mut grads = fwd.predictions().to_vec();
+//! for g in &mut grads {
+//!     g.pose.iter_mut().for_each(|v| *v = 0.01);
+//!     g.betas.iter_mut().for_each(|v| *v = 0.0);
+//!     (g.angles, g.trans, g.focal) = ([0.0; 3], [0.0; 2], 0.0);
+//! }
+//! net.apply_gradients(fwd, &grads, &AdamConfig::default())?;
+//!
+//! let preds = net.infer(&images[..cfg.input.sample_len()])?;
+//! assert_eq!(preds[0].pose.len(), 69);
+//! # Ok::<(), mocap_net::NetError>(())
+//! ```
+
+mod checkpoint;
+mod config;
+mod error;
+mod head;
+mod kernels;
+mod model;
+mod ops;
+
+pub use checkpoint::read_config;
+pub use config::{AdamConfig, AngleForm, BnMode, InputSpec, NetConfig, OutputScaling, PoseForm, Preset};
+pub use error::NetError;
+pub use head::{Prediction, PredictionGrad, SupervisionWeights, BODY_POSE_DIM, NUM_BETAS};
+pub use model::{Regressor, TrainForward};

@@ -1,0 +1,195 @@
+//! safetensors checkpoints: every parameter and BatchNorm running statistic as an F32 tensor,
+//! the full [`NetConfig`] (preset, input, output scaling) and the Adam step as JSON metadata.
+//! Written to a temporary file in the same directory, synced, then renamed (atomic).
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use crate::{NetConfig, NetError, Regressor};
+
+const FORMAT: &str = "mocap-net/1";
+
+fn ck_err(path: &Path, message: impl Into<String>) -> NetError {
+    NetError::Checkpoint {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+fn io_err(path: &Path, source: std::io::Error) -> NetError {
+    NetError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+fn to_bytes(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// Reads the metadata of a checkpoint file: its configuration.
+pub fn read_config(path: &Path) -> Result<NetConfig, NetError> {
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    config_of(path, &bytes)
+}
+
+fn config_of(path: &Path, bytes: &[u8]) -> Result<NetConfig, NetError> {
+    let (_, meta) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
+    let info = meta
+        .metadata()
+        .as_ref()
+        .ok_or_else(|| ck_err(path, "no metadata (expected `format` and `config`)"))?;
+    match info.get("format") {
+        Some(f) if f == FORMAT => {}
+        other => {
+            return Err(ck_err(
+                path,
+                format!("metadata `format` is {other:?}, expected \"{FORMAT}\""),
+            ))
+        }
+    }
+    let cfg = info
+        .get("config")
+        .ok_or_else(|| ck_err(path, "metadata has no `config`"))?;
+    serde_json::from_str(cfg).map_err(|e| ck_err(path, format!("metadata `config`: {e}")))
+}
+
+impl Regressor {
+    /// Writes a checkpoint atomically (temporary file + rename).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        let path = path.as_ref();
+        let mut named: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (name, p) in self.params() {
+            named.push((name, p.dims(), to_bytes(p.values())));
+        }
+        for (name, b) in self.buffers() {
+            named.push((name, vec![b.len()], to_bytes(b)));
+        }
+        let views = named
+            .iter()
+            .map(|(n, dims, data)| {
+                TensorView::new(Dtype::F32, dims.clone(), data)
+                    .map(|v| (n.clone(), v))
+                    .map_err(|e| ck_err(path, format!("tensor `{n}`: {e}")))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let cfg = serde_json::to_string(self.config())
+            .map_err(|e| ck_err(path, format!("config to JSON: {e}")))?;
+        let meta = HashMap::from([
+            ("format".to_string(), FORMAT.to_string()),
+            ("preset".to_string(), self.config().preset.name().to_string()),
+            ("config".to_string(), cfg),
+            ("adam_step".to_string(), self.adam_step().to_string()),
+        ]);
+        let bytes = safetensors::serialize(views, Some(meta))
+            .map_err(|e| ck_err(path, format!("serialize: {e}")))?;
+        let file_name = path
+            .file_name()
+            .ok_or_else(|| ck_err(path, "path has no file name"))?;
+        let mut tmp_name = std::ffi::OsString::from(".");
+        tmp_name.push(file_name);
+        tmp_name.push(format!(".tmp{}", std::process::id()));
+        let tmp: PathBuf = path.with_file_name(tmp_name);
+        let write = || -> std::io::Result<()> {
+            let mut f = std::fs::File::create(&tmp)?;
+            f.write_all(&bytes)?;
+            f.sync_all()?;
+            std::fs::rename(&tmp, path)
+        };
+        write().map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            io_err(path, e)
+        })
+    }
+
+    /// Builds a network from a checkpoint (its configuration comes from the metadata).
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, NetError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+        let cfg = config_of(path, &bytes)?;
+        let mut net = Regressor::new(cfg).map_err(|e| ck_err(path, format!("config: {e}")))?;
+        net.fill_from(path, &bytes)?;
+        Ok(net)
+    }
+
+    /// Loads a checkpoint's weights into this network. Its configuration (preset, input,
+    /// output scaling) must equal this network's; otherwise a clear error, nothing changed.
+    pub fn load_weights(&mut self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+        let cfg = config_of(path, &bytes)?;
+        if cfg.preset != self.config().preset {
+            return Err(ck_err(
+                path,
+                format!(
+                    "holds preset `{}`, this network is preset `{}`",
+                    cfg.preset,
+                    self.config().preset
+                ),
+            ));
+        }
+        if cfg.input != self.config().input || cfg.output != self.config().output {
+            return Err(ck_err(
+                path,
+                format!(
+                    "input/output settings differ: file {:?} / {:?}, network {:?} / {:?}",
+                    cfg.input,
+                    cfg.output,
+                    self.config().input,
+                    self.config().output
+                ),
+            ));
+        }
+        self.fill_from(path, &bytes)
+    }
+
+    fn fill_from(&mut self, path: &Path, bytes: &[u8]) -> Result<(), NetError> {
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
+        let read = |name: &str, dims: &[usize]| -> Result<Vec<f32>, NetError> {
+            let t = st
+                .tensor(name)
+                .map_err(|_| ck_err(path, format!("missing tensor `{name}`")))?;
+            if t.dtype() != Dtype::F32 || t.shape() != dims {
+                return Err(ck_err(
+                    path,
+                    format!(
+                        "tensor `{name}` is {:?} {:?}, expected F32 {dims:?}",
+                        t.dtype(),
+                        t.shape()
+                    ),
+                ));
+            }
+            let v: Vec<f32> = t
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+                return Err(ck_err(path, format!("tensor `{name}` has a non-finite value at {i}")));
+            }
+            Ok(v)
+        };
+        // Read and check everything first, then write: a bad file changes nothing.
+        let mut values = Vec::new();
+        for (name, p) in self.params() {
+            values.push(read(&name, &p.dims())?);
+        }
+        let mut bufs = Vec::new();
+        for (name, b) in self.buffers() {
+            bufs.push(read(&name, &[b.len()])?);
+        }
+        for ((_, p), v) in self.params_mut().into_iter().zip(&values) {
+            p.set(v);
+        }
+        self.reset_optimizer();
+        for ((_, b), v) in self.buffers_mut().into_iter().zip(bufs) {
+            *b = v;
+        }
+        Ok(())
+    }
+}

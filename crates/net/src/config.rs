@@ -1,0 +1,298 @@
+//! Plain configuration types of the regressor (no dfdx types): preset, input channels, output
+//! form and scaling, BatchNorm mode, Adam settings.
+
+use serde::{Deserialize, Serialize};
+
+use crate::NetError;
+
+/// A compiled network size. dfdx parameter shapes are compile-time, so each preset is one
+/// const-generic instantiation of the same architecture.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// The paper's size: base width 64 (64, 128, 256, 512, 1024 channels), 1024-wide FC layers.
+    Paper,
+    /// Base width 16 (16 .. 256 channels), 1024-wide FC layers.
+    Light,
+    /// Base width 2, 16-wide FC layers: for tests and smoke runs.
+    Tiny,
+}
+
+impl Preset {
+    /// Every preset.
+    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Light, Preset::Tiny];
+
+    /// The name used in pipeline files and checkpoints.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Light => "light",
+            Preset::Tiny => "tiny",
+        }
+    }
+    /// Channels of the first block (doubled by each following block).
+    pub fn base_width(self) -> usize {
+        match self {
+            Preset::Paper => 64,
+            Preset::Light => 16,
+            Preset::Tiny => 2,
+        }
+    }
+    /// Width of the two hidden fully connected layers.
+    pub fn hidden(self) -> usize {
+        match self {
+            Preset::Paper | Preset::Light => 1024,
+            Preset::Tiny => 16,
+        }
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = NetError;
+    fn from_str(s: &str) -> Result<Self, NetError> {
+        Preset::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| NetError::Config {
+                field: "preset",
+                message: format!("unknown preset `{s}`, expected one of paper, light, tiny"),
+            })
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The network input: a square crop with RGB and/or one Gaussian heat map per 2D keypoint,
+/// stacked as channels (RGB first).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct InputSpec {
+    /// Three RGB channels first.
+    pub rgb: bool,
+    /// Number of keypoint heat-map channels after the RGB ones.
+    pub heatmaps: usize,
+    /// Side of the square crop in pixels (128 in the paper; a multiple of 32).
+    pub size: usize,
+}
+
+impl InputSpec {
+    /// Total input channels.
+    pub fn channels(&self) -> usize {
+        3 * usize::from(self.rgb) + self.heatmaps
+    }
+    /// Values per sample (`channels * size * size`).
+    pub fn sample_len(&self) -> usize {
+        self.channels() * self.size * self.size
+    }
+}
+
+impl Default for InputSpec {
+    /// RGB plus 24 heat maps (one per SMPL joint) at 128 x 128.
+    fn default() -> Self {
+        Self {
+            rgb: true,
+            heatmaps: 24,
+            size: 128,
+        }
+    }
+}
+
+/// How the three camera angles are produced from the raw outputs.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AngleForm {
+    /// `angle_i = max_i * tanh(z_i)` (one output per angle), radians.
+    Bounded {
+        /// Bound per angle (a, b, c of `R = Rx(a) Ry(b) Rz(c)`), radians.
+        max: [f32; 3],
+    },
+    /// `angle_i = atan2(z_sin_i, z_cos_i)` (two outputs per angle): unbounded, no wrap-around.
+    SinCos,
+}
+
+/// How the body pose (23 joints) is produced from the raw outputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseForm {
+    /// Axis-angle, 3 raw outputs per joint scaled by `OutputScaling::pose`.
+    AxisAngle,
+}
+
+/// The mapping from raw network outputs `z` to parameters (stored in checkpoints).
+///
+/// - pose (axis-angle form): `theta = pose * z` (radians);
+/// - betas: `beta = betas * z`;
+/// - camera angles: see [`AngleForm`];
+/// - translation: `(tx, ty) = trans * z` (metres);
+/// - focal length: `f = focal_nominal * exp(focal_log_scale * z)` (pixels).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OutputScaling {
+    /// Body pose form.
+    pub pose_form: PoseForm,
+    /// Scale of the axis-angle outputs.
+    pub pose: f32,
+    /// Scale of the shape outputs.
+    pub betas: f32,
+    /// Camera angle form.
+    pub angles: AngleForm,
+    /// Scale of the 2D translation outputs.
+    pub trans: f32,
+    /// Nominal focal length in pixels (the value at `z = 0`).
+    pub focal_nominal: f32,
+    /// Scale of the log focal output.
+    pub focal_log_scale: f32,
+}
+
+impl Default for OutputScaling {
+    fn default() -> Self {
+        Self {
+            pose_form: PoseForm::AxisAngle,
+            pose: 1.0,
+            betas: 1.0,
+            angles: AngleForm::Bounded {
+                max: [std::f32::consts::PI; 3],
+            },
+            trans: 1.0,
+            focal_nominal: 500.0,
+            focal_log_scale: 0.5,
+        }
+    }
+}
+
+/// Full network configuration (stored in checkpoints).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NetConfig {
+    /// Compiled size.
+    pub preset: Preset,
+    /// Input channels and crop size.
+    pub input: InputSpec,
+    /// Output form and scaling.
+    pub output: OutputScaling,
+    /// LeakyReLU negative slope (dfdx's default 0.05; PyTorch's is 0.01).
+    pub leaky_slope: f32,
+    /// BatchNorm epsilon.
+    pub bn_eps: f32,
+    /// Weight of the new batch statistics in the running averages (PyTorch's 0.1).
+    pub bn_momentum: f32,
+    /// Seed of the weight initialisation.
+    pub seed: u64,
+}
+
+impl NetConfig {
+    /// Default settings for a preset.
+    pub fn new(preset: Preset) -> Self {
+        Self {
+            preset,
+            input: InputSpec::default(),
+            output: OutputScaling::default(),
+            leaky_slope: 0.05,
+            bn_eps: 1e-5,
+            bn_momentum: 0.1,
+            seed: 0,
+        }
+    }
+
+    /// Checks the settings; names the field that is wrong.
+    pub fn validate(&self) -> Result<(), NetError> {
+        let bad = |field: &'static str, message: String| Err(NetError::Config { field, message });
+        if self.input.channels() == 0 {
+            return bad("input", "no input channels (rgb = false, heatmaps = 0)".into());
+        }
+        if self.input.size == 0 || self.input.size % 32 != 0 {
+            return bad(
+                "input.size",
+                format!("{} is not a positive multiple of 32 (5 stride-2 convolutions)", self.input.size),
+            );
+        }
+        let o = &self.output;
+        let finite_pos = |v: f32| v.is_finite() && v > 0.0;
+        if !(finite_pos(o.pose) && finite_pos(o.betas) && finite_pos(o.trans)) {
+            return bad("output", "pose, betas and trans scales must be finite and > 0".into());
+        }
+        if !(finite_pos(o.focal_nominal) && finite_pos(o.focal_log_scale)) {
+            return bad(
+                "output.focal_nominal",
+                "focal_nominal and focal_log_scale must be finite and > 0".into(),
+            );
+        }
+        if let AngleForm::Bounded { max } = o.angles {
+            if !max.iter().all(|m| finite_pos(*m)) {
+                return bad("output.angles.max", format!("{max:?}: bounds must be finite and > 0"));
+            }
+        }
+        if !(self.leaky_slope.is_finite() && self.leaky_slope > 0.0 && self.leaky_slope < 1.0) {
+            return bad("leaky_slope", format!("{} is not in (0, 1)", self.leaky_slope));
+        }
+        if !(finite_pos(self.bn_eps)) {
+            return bad("bn_eps", format!("{} is not > 0", self.bn_eps));
+        }
+        if !(self.bn_momentum.is_finite() && (0.0..=1.0).contains(&self.bn_momentum)) {
+            return bad("bn_momentum", format!("{} is not in [0, 1]", self.bn_momentum));
+        }
+        Ok(())
+    }
+}
+
+/// BatchNorm behaviour in a training or adaptation step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BnMode {
+    /// Normalise with the batch's statistics (gradient flows through them) and update the
+    /// running averages, as PyTorch's `train()` mode. Needs more than one value per channel.
+    #[default]
+    BatchStats,
+    /// Normalise with the frozen running statistics (as at inference); they are not updated.
+    Frozen,
+}
+
+/// Adam settings (PyTorch semantics; `weight_decay` is L2 added to the gradient).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AdamConfig {
+    /// Learning rate.
+    pub lr: f32,
+    /// First-moment decay.
+    pub beta1: f32,
+    /// Second-moment decay.
+    pub beta2: f32,
+    /// Denominator epsilon.
+    pub eps: f32,
+    /// L2 weight decay.
+    pub weight_decay: f32,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        }
+    }
+}
+
+impl AdamConfig {
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<(), NetError> {
+        let ok = self.lr.is_finite()
+            && self.lr >= 0.0
+            && (0.0..1.0).contains(&self.beta1)
+            && (0.0..1.0).contains(&self.beta2)
+            && self.eps.is_finite()
+            && self.eps > 0.0
+            && self.weight_decay.is_finite()
+            && self.weight_decay >= 0.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(NetError::Config {
+                field: "adam",
+                message: format!("{self:?}: need lr >= 0, betas in [0, 1), eps > 0, weight_decay >= 0"),
+            })
+        }
+    }
+}

@@ -1,0 +1,287 @@
+//! The output head: raw network outputs `z` to body and camera parameters, its vjp, and the
+//! supervised loss.
+//!
+//! Raw layout per sample: `[pose 69 | betas 10 | angles 3 (bounded) or 6 (sin0, cos0, sin1, ..)
+//! | tx, ty | log focal]`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{AngleForm, OutputScaling};
+
+/// Body pose values: 23 joints in axis-angle.
+pub const BODY_POSE_DIM: usize = 69;
+/// Shape coefficients.
+pub const NUM_BETAS: usize = 10;
+
+/// The parameters predicted for one sample.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Prediction {
+    /// Body pose of the 23 non-root joints, axis-angle, radians (69 values, SMPL joint order).
+    pub pose: Vec<f32>,
+    /// Shape coefficients (10).
+    pub betas: Vec<f32>,
+    /// Camera angles (a, b, c) of `R = Rx(a) Ry(b) Rz(c)`, radians.
+    pub angles: [f32; 3],
+    /// Camera translation (tx, ty), metres.
+    pub trans: [f32; 2],
+    /// Focal length, pixels.
+    pub focal: f32,
+}
+
+impl Prediction {
+    /// All-zero pose, betas, angles and translation with the given focal length.
+    pub fn zeros(focal: f32) -> Self {
+        Self {
+            pose: vec![0.0; BODY_POSE_DIM],
+            betas: vec![0.0; NUM_BETAS],
+            angles: [0.0; 3],
+            trans: [0.0; 2],
+            focal,
+        }
+    }
+}
+
+/// d loss / d [`Prediction`] for one sample (same layout; `focal` is d loss / d focal).
+pub type PredictionGrad = Prediction;
+
+/// Weights of the supervised loss terms (each a mean of squared errors over its values; focal
+/// is compared as `ln f`, angles after wrapping the difference into (-pi, pi]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SupervisionWeights {
+    /// Body pose.
+    pub pose: f32,
+    /// Shape.
+    pub betas: f32,
+    /// Camera angles.
+    pub angles: f32,
+    /// Translation.
+    pub trans: f32,
+    /// Log focal length.
+    pub focal: f32,
+}
+
+impl Default for SupervisionWeights {
+    fn default() -> Self {
+        Self {
+            pose: 1.0,
+            betas: 1.0,
+            angles: 1.0,
+            trans: 1.0,
+            focal: 1.0,
+        }
+    }
+}
+
+/// Number of raw outputs for a scaling.
+pub(crate) fn raw_len(s: &OutputScaling) -> usize {
+    let angles = match s.angles {
+        AngleForm::Bounded { .. } => 3,
+        AngleForm::SinCos => 6,
+    };
+    BODY_POSE_DIM + NUM_BETAS + angles + 3
+}
+
+/// Decodes one sample's raw outputs.
+pub(crate) fn decode(s: &OutputScaling, z: &[f32]) -> Prediction {
+    let pose = z[..BODY_POSE_DIM].iter().map(|v| v * s.pose).collect();
+    let mut o = BODY_POSE_DIM;
+    let betas = z[o..o + NUM_BETAS].iter().map(|v| v * s.betas).collect();
+    o += NUM_BETAS;
+    let mut angles = [0.0f32; 3];
+    match s.angles {
+        AngleForm::Bounded { max } => {
+            for i in 0..3 {
+                angles[i] = max[i] * z[o + i].tanh();
+            }
+            o += 3;
+        }
+        AngleForm::SinCos => {
+            for (i, a) in angles.iter_mut().enumerate() {
+                *a = z[o + 2 * i].atan2(z[o + 2 * i + 1]);
+            }
+            o += 6;
+        }
+    }
+    let trans = [z[o] * s.trans, z[o + 1] * s.trans];
+    let focal = s.focal_nominal * (s.focal_log_scale * z[o + 2]).exp();
+    Prediction {
+        pose,
+        betas,
+        angles,
+        trans,
+        focal,
+    }
+}
+
+/// vjp of [`decode`]: writes d loss / d z for one sample given d loss / d prediction.
+pub(crate) fn decode_vjp(s: &OutputScaling, z: &[f32], g: &PredictionGrad, dz: &mut [f32]) {
+    for i in 0..BODY_POSE_DIM {
+        dz[i] = g.pose[i] * s.pose;
+    }
+    let mut o = BODY_POSE_DIM;
+    for i in 0..NUM_BETAS {
+        dz[o + i] = g.betas[i] * s.betas;
+    }
+    o += NUM_BETAS;
+    match s.angles {
+        AngleForm::Bounded { max } => {
+            for i in 0..3 {
+                let t = z[o + i].tanh();
+                dz[o + i] = g.angles[i] * max[i] * (1.0 - t * t);
+            }
+            o += 3;
+        }
+        AngleForm::SinCos => {
+            for i in 0..3 {
+                let (sn, cs) = (z[o + 2 * i], z[o + 2 * i + 1]);
+                let r2 = (sn * sn + cs * cs).max(1e-12);
+                dz[o + 2 * i] = g.angles[i] * cs / r2;
+                dz[o + 2 * i + 1] = -g.angles[i] * sn / r2;
+            }
+            o += 6;
+        }
+    }
+    dz[o] = g.trans[0] * s.trans;
+    dz[o + 1] = g.trans[1] * s.trans;
+    let f = s.focal_nominal * (s.focal_log_scale * z[o + 2]).exp();
+    dz[o + 2] = g.focal * f * s.focal_log_scale;
+}
+
+/// Wraps an angle difference into (-pi, pi].
+fn wrap(d: f32) -> f32 {
+    d.sin().atan2(d.cos())
+}
+
+/// Supervised loss of one sample and its gradient with respect to the prediction.
+pub(crate) fn supervised_loss(
+    w: &SupervisionWeights,
+    p: &Prediction,
+    t: &Prediction,
+) -> (f64, PredictionGrad) {
+    let mut g = Prediction::zeros(0.0);
+    let mut loss = 0.0f64;
+    let mut sq = |wt: f32, pv: &[f32], tv: &[f32], gv: &mut [f32], wrapped: bool| {
+        let n = pv.len() as f32;
+        for ((a, b), gg) in pv.iter().zip(tv).zip(gv.iter_mut()) {
+            let d = if wrapped { wrap(a - b) } else { a - b };
+            loss += (wt * d * d / n) as f64;
+            *gg = 2.0 * wt * d / n;
+        }
+    };
+    sq(w.pose, &p.pose, &t.pose, &mut g.pose, false);
+    sq(w.betas, &p.betas, &t.betas, &mut g.betas, false);
+    sq(w.angles, &p.angles, &t.angles, &mut g.angles, true);
+    sq(w.trans, &p.trans, &t.trans, &mut g.trans, false);
+    let d = p.focal.ln() - t.focal.max(f32::MIN_POSITIVE).ln();
+    loss += (w.focal * d * d) as f64;
+    g.focal = 2.0 * w.focal * d / p.focal;
+    (loss, g)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fd_check(s: &OutputScaling) {
+        let n = raw_len(s);
+        let z: Vec<f32> = (0..n).map(|i| ((i * 37 % 17) as f32 / 17.0 - 0.5) * 1.5).collect();
+        // A fixed random-ish upstream gradient: loss = sum(g . decode(z)).
+        let mut g = Prediction::zeros(0.3);
+        for (i, v) in g.pose.iter_mut().enumerate() {
+            *v = ((i * 13 % 7) as f32 - 3.0) / 3.0;
+        }
+        for (i, v) in g.betas.iter_mut().enumerate() {
+            *v = 0.1 * i as f32 - 0.4;
+        }
+        g.angles = [0.7, -0.2, 0.4];
+        g.trans = [-0.5, 0.9];
+        let lin = |z: &[f64]| -> f64 {
+            let zf: Vec<f32> = z.iter().map(|v| *v as f32).collect();
+            let p = decode(s, &zf);
+            let mut acc = 0.0f64;
+            for (a, b) in p.pose.iter().zip(&g.pose) {
+                acc += (*a as f64) * (*b as f64);
+            }
+            for (a, b) in p.betas.iter().zip(&g.betas) {
+                acc += (*a as f64) * (*b as f64);
+            }
+            for i in 0..3 {
+                acc += p.angles[i] as f64 * g.angles[i] as f64;
+            }
+            for i in 0..2 {
+                acc += p.trans[i] as f64 * g.trans[i] as f64;
+            }
+            acc + p.focal as f64 * g.focal as f64
+        };
+        let mut dz = vec![0.0f32; n];
+        decode_vjp(s, &z, &g, &mut dz);
+        let z64: Vec<f64> = z.iter().map(|v| *v as f64).collect();
+        for i in 0..n {
+            let h = 1e-3;
+            let (mut a, mut b) = (z64.clone(), z64.clone());
+            a[i] += h;
+            b[i] -= h;
+            let fd = (lin(&a) - lin(&b)) / (2.0 * h);
+            let tol = 2e-2 * fd.abs().max(1.0);
+            assert!((fd - dz[i] as f64).abs() < tol, "raw {i}: fd {fd} vjp {}", dz[i]);
+        }
+    }
+
+    #[test]
+    fn decode_vjp_matches_finite_differences() {
+        fd_check(&OutputScaling::default());
+        fd_check(&OutputScaling {
+            angles: AngleForm::SinCos,
+            pose: 0.5,
+            betas: 2.0,
+            trans: 0.3,
+            ..OutputScaling::default()
+        });
+    }
+
+    #[test]
+    fn decode_zero_gives_nominal_focal() {
+        let s = OutputScaling::default();
+        let p = decode(&s, &vec![0.0; raw_len(&s)]);
+        assert_eq!(p.focal, s.focal_nominal);
+        assert_eq!(p.angles, [0.0; 3]);
+    }
+
+    #[test]
+    fn supervised_loss_gradient_matches_finite_differences() {
+        let w = SupervisionWeights {
+            pose: 0.5,
+            focal: 2.0,
+            ..Default::default()
+        };
+        let mut p = Prediction::zeros(480.0);
+        let mut t = Prediction::zeros(520.0);
+        for i in 0..BODY_POSE_DIM {
+            p.pose[i] = (i as f32 * 0.1).sin();
+            t.pose[i] = (i as f32 * 0.07).cos();
+        }
+        p.angles = [3.0, 0.2, -1.0];
+        t.angles = [-3.0, 0.1, 0.5]; // wraps: the difference 6 - 2 pi is small
+        let (l0, g) = supervised_loss(&w, &p, &t);
+        assert!(l0 > 0.0);
+        let h = 1e-2f32;
+        let mut pa = p.clone();
+        pa.angles[0] += h;
+        let mut pb = p.clone();
+        pb.angles[0] -= h;
+        let fd = (supervised_loss(&w, &pa, &t).0 - supervised_loss(&w, &pb, &t).0) / (2.0 * h as f64);
+        assert!((fd - g.angles[0] as f64).abs() < 1e-3, "{fd} {}", g.angles[0]);
+        let mut pa = p.clone();
+        pa.focal += 0.5;
+        let mut pb = p.clone();
+        pb.focal -= 0.5;
+        let fd = (supervised_loss(&w, &pa, &t).0 - supervised_loss(&w, &pb, &t).0) / 1.0;
+        assert!((fd - g.focal as f64).abs() < 1e-5, "{fd} {}", g.focal);
+        let mut pa = p.clone();
+        pa.pose[5] += h;
+        let mut pb = p.clone();
+        pb.pose[5] -= h;
+        let fd = (supervised_loss(&w, &pa, &t).0 - supervised_loss(&w, &pb, &t).0) / (2.0 * h as f64);
+        assert!((fd - g.pose[5] as f64).abs() < 1e-4, "{fd} {}", g.pose[5]);
+    }
+}

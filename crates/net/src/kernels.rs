@@ -1,0 +1,623 @@
+//! Raw-slice compute kernels (f32, NHWC activations), threaded with rayon, GEMM by `gemm`.
+//!
+//! Layouts: an activation of `rows = batch * height * width` pixels and `c` channels is stored
+//! row-major as `rows x c` (NHWC). A convolution weight is `co x (k * k * ci)` with the column
+//! index `(kh * k + kw) * ci + c` (shape `(co, kh, kw, ci)`). A dense weight is `out x in`.
+//! The dfdx tape ops in `ops.rs` and the inference path both call these functions.
+
+use rayon::prelude::*;
+
+/// Number of threads GEMM and the chunked loops use.
+fn threads() -> usize {
+    rayon::current_num_threads().max(1)
+}
+
+/// `dst (m x n, row stride dst_rs) = [dst +] lhs * rhs` with explicit strides (row, column).
+///
+/// Safety contract (checked by the callers' slice lengths): every index the strides reach is in
+/// bounds of the given slices.
+#[allow(clippy::too_many_arguments)]
+fn gemm_f32(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    dst_rs: usize,
+    accumulate: bool,
+    lhs: &[f32],
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: &[f32],
+    (rhs_rs, rhs_cs): (usize, usize),
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            for r in 0..m {
+                dst[r * dst_rs..r * dst_rs + n].fill(0.0);
+            }
+        }
+        return;
+    }
+    let last = |rs: usize, cs: usize, rows: usize, cols: usize| (rows - 1) * rs + (cols - 1) * cs;
+    assert!(last(dst_rs, 1, m, n) < dst.len(), "gemm dst out of bounds");
+    assert!(last(lhs_rs, lhs_cs, m, k) < lhs.len(), "gemm lhs out of bounds");
+    assert!(last(rhs_rs, rhs_cs, k, n) < rhs.len(), "gemm rhs out of bounds");
+    let par = if m * n * k < 64 * 64 * 64 {
+        gemm::Parallelism::None
+    } else {
+        gemm::Parallelism::Rayon(threads())
+    };
+    // SAFETY: the asserts above bound every element the strided views reach; the slices do not
+    // alias (dst is a unique borrow).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_rs as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        );
+    }
+}
+
+/// Geometry of one 2D convolution on an NHWC batch (square kernel, zero padding `k / 2`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct ConvGeom {
+    /// Batch size.
+    pub batch: usize,
+    /// Input height.
+    pub h: usize,
+    /// Input width.
+    pub w: usize,
+    /// Input channels.
+    pub ci: usize,
+    /// Output channels.
+    pub co: usize,
+    /// Kernel size.
+    pub k: usize,
+    /// Stride.
+    pub s: usize,
+}
+
+impl ConvGeom {
+    /// Zero padding on each side.
+    pub fn pad(&self) -> usize {
+        self.k / 2
+    }
+    /// Output height.
+    pub fn ho(&self) -> usize {
+        (self.h + 2 * self.pad() - self.k) / self.s + 1
+    }
+    /// Output width.
+    pub fn wo(&self) -> usize {
+        (self.w + 2 * self.pad() - self.k) / self.s + 1
+    }
+    /// Length of one im2col row (`k * k * ci`).
+    pub fn kkc(&self) -> usize {
+        self.k * self.k * self.ci
+    }
+    /// Output pixels over the batch.
+    pub fn out_rows(&self) -> usize {
+        self.batch * self.ho() * self.wo()
+    }
+    /// Input element count.
+    pub fn in_len(&self) -> usize {
+        self.batch * self.h * self.w * self.ci
+    }
+    /// Output element count.
+    pub fn out_len(&self) -> usize {
+        self.out_rows() * self.co
+    }
+    /// Weight element count.
+    pub fn w_len(&self) -> usize {
+        self.co * self.kkc()
+    }
+}
+
+/// Fills `col` (`out_rows x kkc`) with the input patches of every output pixel.
+pub(crate) fn im2col(g: &ConvGeom, x: &[f32], col: &mut [f32]) {
+    let (ho, wo, kkc, ci, k, s, pad) = (g.ho(), g.wo(), g.kkc(), g.ci, g.k, g.s, g.pad());
+    let (h, w) = (g.h, g.w);
+    col[..g.out_rows() * kkc]
+        .par_chunks_mut(wo * kkc)
+        .enumerate()
+        .for_each(|(row_idx, rows)| {
+            let b = row_idx / ho;
+            let oy = row_idx % ho;
+            let img = &x[b * h * w * ci..(b + 1) * h * w * ci];
+            for ox in 0..wo {
+                let dst = &mut rows[ox * kkc..(ox + 1) * kkc];
+                for kh in 0..k {
+                    let iy = (oy * s + kh) as isize - pad as isize;
+                    let seg = &mut dst[kh * k * ci..(kh + 1) * k * ci];
+                    if iy < 0 || iy >= h as isize {
+                        seg.fill(0.0);
+                        continue;
+                    }
+                    let iy = iy as usize;
+                    let ix0 = (ox * s) as isize - pad as isize;
+                    // Contiguous run of valid kw positions.
+                    let lo = (-ix0).max(0) as usize;
+                    let hi = ((w as isize - ix0).min(k as isize)).max(0) as usize;
+                    seg[..lo * ci].fill(0.0);
+                    if hi > lo {
+                        let src0 = (iy * w + (ix0 + lo as isize) as usize) * ci;
+                        seg[lo * ci..hi * ci].copy_from_slice(&img[src0..src0 + (hi - lo) * ci]);
+                    }
+                    seg[hi.max(lo) * ci..].fill(0.0);
+                }
+            }
+        });
+}
+
+/// Sums the patch gradients `dcol` back onto the input gradient: `dx += col2im(dcol)`.
+/// Parallel over input rows (a gather, so no write conflicts).
+pub(crate) fn col2im_add(g: &ConvGeom, dcol: &[f32], dx: &mut [f32]) {
+    let (ho, wo, kkc, ci, k, s, pad) = (g.ho(), g.wo(), g.kkc(), g.ci, g.k, g.s, g.pad());
+    let (h, w) = (g.h, g.w);
+    dx[..g.in_len()]
+        .par_chunks_mut(w * ci)
+        .enumerate()
+        .for_each(|(row_idx, dst_row)| {
+            let b = row_idx / h;
+            let iy = row_idx % h;
+            for kh in 0..k {
+                let ty = iy + pad;
+                if ty < kh || (ty - kh) % s != 0 {
+                    continue;
+                }
+                let oy = (ty - kh) / s;
+                if oy >= ho {
+                    continue;
+                }
+                for ix in 0..w {
+                    let dst = &mut dst_row[ix * ci..(ix + 1) * ci];
+                    let tx = ix + pad;
+                    for kw in 0..k {
+                        if tx < kw || (tx - kw) % s != 0 {
+                            continue;
+                        }
+                        let ox = (tx - kw) / s;
+                        if ox >= wo {
+                            continue;
+                        }
+                        let r = (b * ho + oy) * wo + ox;
+                        let off = r * kkc + (kh * k + kw) * ci;
+                        for (d, v) in dst.iter_mut().zip(&dcol[off..off + ci]) {
+                            *d += *v;
+                        }
+                    }
+                }
+            }
+        });
+}
+
+/// Convolution forward: `y (out_rows x co) = im2col(x) * w^T`. `col` is scratch space of at
+/// least `out_rows * kkc`.
+pub(crate) fn conv_forward(g: &ConvGeom, x: &[f32], w: &[f32], col: &mut [f32], y: &mut [f32]) {
+    im2col(g, x, col);
+    let (r, kkc, co) = (g.out_rows(), g.kkc(), g.co);
+    gemm_f32(r, co, kkc, y, co, false, col, (kkc, 1), w, (1, kkc));
+}
+
+/// Convolution backward. Adds the weight gradient into `dw` and (when given) the input gradient
+/// into `dx`. `col` and `dcol` are scratch of at least `out_rows * kkc` each.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv_backward(
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
+    dw: &mut [f32],
+    dx: Option<&mut [f32]>,
+    col: &mut [f32],
+    dcol: &mut [f32],
+) {
+    im2col(g, x, col);
+    let (r, kkc, co) = (g.out_rows(), g.kkc(), g.co);
+    // dW (co x kkc) += dY^T (co x r) * col (r x kkc)
+    gemm_f32(co, kkc, r, dw, kkc, true, dy, (1, co), col, (kkc, 1));
+    if let Some(dx) = dx {
+        // dcol (r x kkc) = dY (r x co) * W (co x kkc)
+        gemm_f32(r, kkc, co, dcol, kkc, false, dy, (co, 1), w, (kkc, 1));
+        col2im_add(g, dcol, dx);
+    }
+}
+
+/// Dense layer forward: `y (b x o) = x (b x i) * w^T + bias`, then LeakyReLU when `slope` is
+/// given.
+pub(crate) fn dense_forward(
+    b: usize,
+    i: usize,
+    o: usize,
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    slope: Option<f32>,
+    y: &mut [f32],
+) {
+    if b <= 2 {
+        // Matrix-vector products: one output feature per task, contiguous weight rows.
+        for s in 0..b {
+            let xs = &x[s * i..(s + 1) * i];
+            y[s * o..(s + 1) * o]
+                .par_chunks_mut(16)
+                .enumerate()
+                .for_each(|(chunk, ys)| {
+                    for (j, yv) in ys.iter_mut().enumerate() {
+                        let oo = chunk * 16 + j;
+                        *yv = dot(&w[oo * i..(oo + 1) * i], xs) + bias[oo];
+                    }
+                });
+        }
+    } else {
+        for s in 0..b {
+            y[s * o..(s + 1) * o].copy_from_slice(&bias[..o]);
+        }
+        gemm_f32(b, o, i, y, o, true, x, (i, 1), w, (1, i));
+    }
+    if let Some(a) = slope {
+        y[..b * o].par_chunks_mut(4096).for_each(|c| {
+            for v in c {
+                if *v < 0.0 {
+                    *v *= a;
+                }
+            }
+        });
+    }
+}
+
+/// Dot product with 16 independent accumulators (vectorises without fast-math).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let n = a.len().min(b.len());
+    let (ca, cb) = (a[..n].chunks_exact(16), b[..n].chunks_exact(16));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..16 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s: f32 = acc.iter().sum();
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+/// Dense layer backward. `y` is the layer output (after the activation, used for its sign) and
+/// `dy` its gradient; adds into `dw` (o x i) and `db`, and into `dx` (b x i) when given.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn dense_backward(
+    b: usize,
+    i: usize,
+    o: usize,
+    x: &[f32],
+    w: &[f32],
+    y: &[f32],
+    slope: Option<f32>,
+    dy: &[f32],
+    dw: &mut [f32],
+    db: &mut [f32],
+    dx: Option<&mut [f32]>,
+) {
+    let dz: std::borrow::Cow<[f32]> = match slope {
+        Some(a) => dy[..b * o]
+            .iter()
+            .zip(&y[..b * o])
+            .map(|(g, v)| if *v > 0.0 { *g } else { *g * a })
+            .collect::<Vec<f32>>()
+            .into(),
+        None => std::borrow::Cow::Borrowed(&dy[..b * o]),
+    };
+    for s in 0..b {
+        for (d, v) in db.iter_mut().zip(&dz[s * o..(s + 1) * o]) {
+            *d += *v;
+        }
+    }
+    // dW (o x i) += dZ^T (o x b) * x (b x i)
+    gemm_f32(o, i, b, dw, i, true, &dz, (1, o), x, (i, 1));
+    if let Some(dx) = dx {
+        // dx (b x i) += dZ (b x o) * W (o x i)
+        gemm_f32(b, i, o, dx, i, true, &dz, (o, 1), w, (i, 1));
+    }
+}
+
+/// Per-channel sums over row chunks, combined in f64: returns `sum_r f(row)[c]` for each `c`.
+fn channel_reduce<F>(rows: usize, c: usize, nout: usize, f: F) -> Vec<f64>
+where
+    F: Fn(usize, &mut [f64]) + Sync,
+{
+    let chunk = rows.div_ceil(threads() * 4).max(1);
+    let nchunks = rows.div_ceil(chunk);
+    let partial: Vec<Vec<f64>> = (0..nchunks)
+        .into_par_iter()
+        .map(|ch| {
+            let mut acc = vec![0.0f64; c * nout];
+            for r in ch * chunk..((ch + 1) * chunk).min(rows) {
+                f(r, &mut acc);
+            }
+            acc
+        })
+        .collect();
+    let mut out = vec![0.0f64; c * nout];
+    for p in partial {
+        for (o, v) in out.iter_mut().zip(p) {
+            *o += v;
+        }
+    }
+    out
+}
+
+/// Per-channel statistics of one BatchNorm call: the mean and 1/sqrt(var + eps) it normalised
+/// with, and the biased batch variance (for the running statistics).
+#[derive(Clone, Debug)]
+pub(crate) struct BnStats {
+    /// Mean per channel.
+    pub mean: Vec<f32>,
+    /// 1 / sqrt(var + eps) per channel.
+    pub inv_std: Vec<f32>,
+    /// Biased batch variance per channel (empty when running statistics were used).
+    pub batch_var: Vec<f32>,
+}
+
+/// Batch mean and biased variance per channel of `x` (`rows x c`), two passes for accuracy.
+pub(crate) fn batch_stats(rows: usize, c: usize, x: &[f32], eps: f32) -> BnStats {
+    let sums = channel_reduce(rows, c, 1, |r, acc| {
+        for (a, v) in acc.iter_mut().zip(&x[r * c..(r + 1) * c]) {
+            *a += *v as f64;
+        }
+    });
+    let mean: Vec<f64> = sums.iter().map(|s| s / rows as f64).collect();
+    let sq = channel_reduce(rows, c, 1, |r, acc| {
+        for ((a, v), m) in acc.iter_mut().zip(&x[r * c..(r + 1) * c]).zip(&mean) {
+            let d = *v as f64 - m;
+            *a += d * d;
+        }
+    });
+    let var: Vec<f64> = sq.iter().map(|s| s / rows as f64).collect();
+    BnStats {
+        mean: mean.iter().map(|m| *m as f32).collect(),
+        inv_std: var
+            .iter()
+            .map(|v| (1.0 / (v + eps as f64).sqrt()) as f32)
+            .collect(),
+        batch_var: var.iter().map(|v| *v as f32).collect(),
+    }
+}
+
+/// Fused BatchNorm + LeakyReLU forward: `y = lrelu(gamma * (x - mean) * inv_std + beta)`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn bn_lrelu_forward(
+    rows: usize,
+    c: usize,
+    x: &[f32],
+    mean: &[f32],
+    inv_std: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    slope: f32,
+    y: &mut [f32],
+) {
+    // Fold into y = a * x + b per channel.
+    let a: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
+    let bb: Vec<f32> = beta
+        .iter()
+        .zip(mean)
+        .zip(&a)
+        .map(|((b, m), a)| b - a * m)
+        .collect();
+    let rows_per = (16384 / c).max(1);
+    y[..rows * c]
+        .par_chunks_mut(rows_per * c)
+        .zip(x[..rows * c].par_chunks(rows_per * c))
+        .for_each(|(ys, xs)| {
+            for (yr, xr) in ys.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
+                for j in 0..c {
+                    let z = a[j] * xr[j] + bb[j];
+                    yr[j] = if z > 0.0 { z } else { z * slope };
+                }
+            }
+        });
+}
+
+/// Fused BatchNorm + LeakyReLU backward. With `batch_stats` the mean and variance are functions
+/// of `x` (training mode); otherwise they are constants (frozen running statistics). Adds into
+/// `dgamma` / `dbeta` and `dx`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn bn_lrelu_backward(
+    rows: usize,
+    c: usize,
+    x: &[f32],
+    mean: &[f32],
+    inv_std: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    slope: f32,
+    batch_stats: bool,
+    dy: &[f32],
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+    dx: &mut [f32],
+) {
+    let dz_at = |r: usize, j: usize| -> (f32, f32) {
+        let xhat = (x[r * c + j] - mean[j]) * inv_std[j];
+        let z = gamma[j] * xhat + beta[j];
+        let g = dy[r * c + j];
+        (if z > 0.0 { g } else { g * slope }, xhat)
+    };
+    let sums = channel_reduce(rows, c, 2, |r, acc| {
+        for j in 0..c {
+            let (dz, xhat) = dz_at(r, j);
+            acc[j] += dz as f64;
+            acc[c + j] += (dz * xhat) as f64;
+        }
+    });
+    let (sum_dz, sum_dzx) = sums.split_at(c);
+    for j in 0..c {
+        dbeta[j] += sum_dz[j] as f32;
+        dgamma[j] += sum_dzx[j] as f32;
+    }
+    let n = rows as f64;
+    let mdz: Vec<f32> = sum_dz.iter().map(|s| (s / n) as f32).collect();
+    let mdzx: Vec<f32> = sum_dzx.iter().map(|s| (s / n) as f32).collect();
+    let scale: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
+    let rows_per = (16384 / c).max(1);
+    dx[..rows * c]
+        .par_chunks_mut(rows_per * c)
+        .enumerate()
+        .for_each(|(ch, dxs)| {
+            for (k, dxr) in dxs.chunks_exact_mut(c).enumerate() {
+                let r = ch * rows_per + k;
+                for j in 0..c {
+                    let (dz, xhat) = dz_at(r, j);
+                    dxr[j] += if batch_stats {
+                        scale[j] * (dz - mdz[j] - xhat * mdzx[j])
+                    } else {
+                        scale[j] * dz
+                    };
+                }
+            }
+        });
+}
+
+/// Adam update (PyTorch semantics: bias-corrected moments, `eps` outside the square root,
+/// decoupled-free L2 weight decay added to the gradient).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn adam_update(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    lr: f32,
+    betas: (f32, f32),
+    eps: f32,
+    weight_decay: f32,
+    t: u64,
+) {
+    let (b1, b2) = betas;
+    let bc1 = 1.0 - b1.powi(t.min(i32::MAX as u64) as i32);
+    let bc2 = 1.0 - b2.powi(t.min(i32::MAX as u64) as i32);
+    let step = lr / bc1;
+    let bc2s = bc2.sqrt();
+    const CH: usize = 8192;
+    p.par_chunks_mut(CH)
+        .zip(g.par_chunks(CH))
+        .zip(m.par_chunks_mut(CH).zip(v.par_chunks_mut(CH)))
+        .for_each(|((p, g), (m, v))| {
+            for i in 0..p.len() {
+                let gi = g[i] + weight_decay * p[i];
+                m[i] = b1 * m[i] + (1.0 - b1) * gi;
+                v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+                p[i] -= step * m[i] / (v[i].sqrt() / bc2s + eps);
+            }
+        });
+}
+
+#[cfg(test)]
+pub(crate) mod reference {
+    //! Naive f64 references for the tests.
+
+    /// Direct convolution, NHWC input, weights `(co, kh, kw, ci)`.
+    pub fn conv(g: &super::ConvGeom, x: &[f64], w: &[f64]) -> Vec<f64> {
+        let (ho, wo, p) = (g.ho(), g.wo(), g.pad() as isize);
+        let mut y = vec![0.0; g.out_len()];
+        for b in 0..g.batch {
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    for o in 0..g.co {
+                        let mut s = 0.0;
+                        for kh in 0..g.k {
+                            for kw in 0..g.k {
+                                let iy = (oy * g.s + kh) as isize - p;
+                                let ix = (ox * g.s + kw) as isize - p;
+                                if iy < 0 || ix < 0 || iy >= g.h as isize || ix >= g.w as isize {
+                                    continue;
+                                }
+                                for c in 0..g.ci {
+                                    let xi = ((b * g.h + iy as usize) * g.w + ix as usize) * g.ci;
+                                    s += x[xi + c] * w[((o * g.k + kh) * g.k + kw) * g.ci + c];
+                                }
+                            }
+                        }
+                        y[((b * ho + oy) * wo + ox) * g.co + o] = s;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    /// BatchNorm (batch statistics or given ones) + LeakyReLU.
+    #[allow(clippy::too_many_arguments)]
+    pub fn bn_lrelu(
+        rows: usize,
+        c: usize,
+        x: &[f64],
+        gamma: &[f64],
+        beta: &[f64],
+        frozen: Option<(&[f64], &[f64])>,
+        eps: f64,
+        slope: f64,
+    ) -> Vec<f64> {
+        let mut y = vec![0.0; rows * c];
+        for j in 0..c {
+            let (m, var) = match frozen {
+                Some((m, v)) => (m[j], v[j]),
+                None => {
+                    let m = (0..rows).map(|r| x[r * c + j]).sum::<f64>() / rows as f64;
+                    let v = (0..rows).map(|r| (x[r * c + j] - m).powi(2)).sum::<f64>()
+                        / rows as f64;
+                    (m, v)
+                }
+            };
+            for r in 0..rows {
+                let z = gamma[j] * (x[r * c + j] - m) / (var + eps).sqrt() + beta[j];
+                y[r * c + j] = if z > 0.0 { z } else { z * slope };
+            }
+        }
+        y
+    }
+
+    /// Dense layer + optional LeakyReLU.
+    pub fn dense(
+        b: usize,
+        i: usize,
+        o: usize,
+        x: &[f64],
+        w: &[f64],
+        bias: &[f64],
+        slope: Option<f64>,
+    ) -> Vec<f64> {
+        let mut y = vec![0.0; b * o];
+        for s in 0..b {
+            for oo in 0..o {
+                let mut z = bias[oo];
+                for ii in 0..i {
+                    z += w[oo * i + ii] * x[s * i + ii];
+                }
+                y[s * o + oo] = match slope {
+                    Some(a) if z < 0.0 => a * z,
+                    _ => z,
+                };
+            }
+        }
+        y
+    }
+}

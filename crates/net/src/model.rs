@@ -1,0 +1,717 @@
+//! The paper's CNN as const-generic layers over dfdx tensors, and the public [`Regressor`].
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+use dfdx::shapes::{Const, HasShape, Rank0, Rank1, Shape};
+use dfdx::tensor::{
+    Cpu, NoneTape, OwnedTape, PutTape, Tape, TensorFromVec,
+};
+use dfdx::tensor_ops::{Backward, ReshapeTo, SumTo};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+
+use crate::config::{AdamConfig, BnMode, NetConfig, Preset};
+use crate::head::{self, Prediction, PredictionGrad, SupervisionWeights};
+use crate::kernels::BnStats;
+use crate::ops::{self, Act2, Act4, BnUse, Param, ParamDyn, Pool};
+use crate::NetError;
+
+/// Shared settings the layers need during a forward.
+pub(crate) struct Ctx {
+    pub pool: Arc<Pool>,
+    pub slope: f32,
+    pub eps: f32,
+}
+
+/// How a forward normalises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Norm {
+    /// Batch statistics.
+    Batch,
+    /// Running statistics.
+    Running,
+}
+
+fn uniform(rng: &mut StdRng, n: usize, bound: f32) -> Vec<f32> {
+    (0..n).map(|_| rng.gen_range(-bound..bound)).collect()
+}
+
+fn dfdx_err(what: &str, e: dfdx::tensor::CpuError) -> NetError {
+    NetError::Tensor {
+        what: what.to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// conv (no bias) + BatchNorm + LeakyReLU, `CO` output channels, `K x K` kernel, stride `S`.
+pub(crate) struct ConvBn<const CO: usize, const K: usize, const S: usize> {
+    w: Param<(Const<CO>, Const<K>, Const<K>, usize)>,
+    gamma: Param<Rank1<CO>>,
+    beta: Param<Rank1<CO>>,
+    running_mean: Vec<f32>,
+    running_var: Vec<f32>,
+}
+
+impl<const CO: usize, const K: usize, const S: usize> ConvBn<CO, K, S> {
+    fn new(dev: &Cpu, ci: usize, rng: &mut StdRng) -> Result<Self, dfdx::tensor::CpuError> {
+        let fan_in = ci * K * K;
+        let w = uniform(rng, CO * fan_in, 1.0 / (fan_in as f32).sqrt());
+        Ok(Self {
+            w: Param::new(dev, (Const, Const, Const, ci), w)?,
+            gamma: Param::new(dev, (Const,), vec![1.0; CO])?,
+            beta: Param::new(dev, (Const,), vec![0.0; CO])?,
+            running_mean: vec![0.0; CO],
+            running_var: vec![1.0; CO],
+        })
+    }
+
+    fn fwd<T: Tape<f32, Cpu>>(
+        &self,
+        name: &str,
+        x: Act4<T>,
+        norm: Norm,
+        first: bool,
+        ctx: &Ctx,
+    ) -> Result<(Act4<T>, Option<BnStats>), NetError> {
+        let y = ops::conv2d(x, &self.w, CO, K, S, &ctx.pool, !first)
+            .map_err(|e| dfdx_err(name, e))?;
+        match norm {
+            Norm::Batch => {
+                let (b, h, w, _) = *y.shape();
+                if b * h * w < 2 {
+                    return Err(NetError::BatchNormSingleValue {
+                        layer: name.to_string(),
+                        batch: b,
+                        height: h,
+                        width: w,
+                    });
+                }
+                let (out, stats) =
+                    ops::bn_lrelu(y, &self.gamma, &self.beta, BnUse::Batch(ctx.eps), ctx.slope, &ctx.pool)
+                        .map_err(|e| dfdx_err(name, e))?;
+                Ok((out, Some(stats)))
+            }
+            Norm::Running => {
+                let inv: Vec<f32> = self
+                    .running_var
+                    .iter()
+                    .map(|v| 1.0 / (v + ctx.eps).sqrt())
+                    .collect();
+                let mode = BnUse::Fixed(&self.running_mean, &inv);
+                let (out, _) = ops::bn_lrelu(y, &self.gamma, &self.beta, mode, ctx.slope, &ctx.pool)
+                    .map_err(|e| dfdx_err(name, e))?;
+                Ok((out, None))
+            }
+        }
+    }
+}
+
+/// Object-safe view of a [`ConvBn`] (the ten layers have ten different types).
+pub(crate) trait ConvLayer: Send + Sync {
+    fn fwd_tape(
+        &self,
+        name: &str,
+        x: Act4<OwnedTape<f32, Cpu>>,
+        norm: Norm,
+        first: bool,
+        ctx: &Ctx,
+    ) -> Result<(Act4<OwnedTape<f32, Cpu>>, Option<BnStats>), NetError>;
+    fn fwd_none(&self, name: &str, x: Act4<NoneTape>, ctx: &Ctx) -> Result<Act4<NoneTape>, NetError>;
+    fn update_running(&mut self, stats: &BnStats, rows: usize, momentum: f32);
+    fn visit<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a dyn ParamDyn)>);
+    fn visit_mut<'a>(&'a mut self, prefix: &str, out: &mut Vec<(String, &'a mut dyn ParamDyn)>);
+    fn buffers_mut<'a>(&'a mut self, prefix: &str, out: &mut Vec<(String, &'a mut Vec<f32>)>);
+    fn buffers<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a [f32])>);
+}
+
+impl<const CO: usize, const K: usize, const S: usize> ConvLayer for ConvBn<CO, K, S> {
+    fn fwd_tape(
+        &self,
+        name: &str,
+        x: Act4<OwnedTape<f32, Cpu>>,
+        norm: Norm,
+        first: bool,
+        ctx: &Ctx,
+    ) -> Result<(Act4<OwnedTape<f32, Cpu>>, Option<BnStats>), NetError> {
+        self.fwd(name, x, norm, first, ctx)
+    }
+    fn fwd_none(&self, name: &str, x: Act4<NoneTape>, ctx: &Ctx) -> Result<Act4<NoneTape>, NetError> {
+        Ok(self.fwd(name, x, Norm::Running, true, ctx)?.0)
+    }
+    fn update_running(&mut self, stats: &BnStats, rows: usize, momentum: f32) {
+        let unbias = rows as f32 / (rows as f32 - 1.0);
+        for j in 0..CO {
+            self.running_mean[j] = (1.0 - momentum) * self.running_mean[j] + momentum * stats.mean[j];
+            self.running_var[j] =
+                (1.0 - momentum) * self.running_var[j] + momentum * stats.batch_var[j] * unbias;
+        }
+    }
+    fn visit<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a dyn ParamDyn)>) {
+        out.push((format!("{prefix}.weight"), &self.w));
+        out.push((format!("{prefix}.bn.gamma"), &self.gamma));
+        out.push((format!("{prefix}.bn.beta"), &self.beta));
+    }
+    fn visit_mut<'a>(&'a mut self, prefix: &str, out: &mut Vec<(String, &'a mut dyn ParamDyn)>) {
+        out.push((format!("{prefix}.weight"), &mut self.w));
+        out.push((format!("{prefix}.bn.gamma"), &mut self.gamma));
+        out.push((format!("{prefix}.bn.beta"), &mut self.beta));
+    }
+    fn buffers_mut<'a>(&'a mut self, prefix: &str, out: &mut Vec<(String, &'a mut Vec<f32>)>) {
+        out.push((format!("{prefix}.bn.running_mean"), &mut self.running_mean));
+        out.push((format!("{prefix}.bn.running_var"), &mut self.running_var));
+    }
+    fn buffers<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a [f32])>) {
+        out.push((format!("{prefix}.bn.running_mean"), &self.running_mean));
+        out.push((format!("{prefix}.bn.running_var"), &self.running_var));
+    }
+}
+
+/// A fully connected layer with `O` outputs (weight `(O, in)`), or a runtime output count when
+/// `O == 0` is not expressible: the output layer uses [`OutDense`].
+pub(crate) struct Dense<SW: Shape, SB: Shape> {
+    w: Param<SW>,
+    b: Param<SB>,
+}
+
+impl<SW: Shape, SB: Shape> Dense<SW, SB> {
+    fn new(
+        dev: &Cpu,
+        sw: SW,
+        sb: SB,
+        i: usize,
+        o: usize,
+        rng: &mut StdRng,
+    ) -> Result<Self, dfdx::tensor::CpuError> {
+        let bound = 1.0 / (i as f32).sqrt();
+        Ok(Self {
+            w: Param::new(dev, sw, uniform(rng, o * i, bound))?,
+            b: Param::new(dev, sb, uniform(rng, o, bound))?,
+        })
+    }
+    fn fwd<T: Tape<f32, Cpu>>(
+        &self,
+        name: &str,
+        x: Act2<T>,
+        slope: Option<f32>,
+        ctx: &Ctx,
+    ) -> Result<Act2<T>, NetError> {
+        ops::dense(x, &self.w, &self.b, slope, &ctx.pool, true).map_err(|e| dfdx_err(name, e))
+    }
+    fn visit<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a dyn ParamDyn)>) {
+        out.push((format!("{prefix}.weight"), &self.w));
+        out.push((format!("{prefix}.bias"), &self.b));
+    }
+    fn visit_mut<'a>(&'a mut self, prefix: &str, out: &mut Vec<(String, &'a mut dyn ParamDyn)>) {
+        out.push((format!("{prefix}.weight"), &mut self.w));
+        out.push((format!("{prefix}.bias"), &mut self.b));
+    }
+}
+
+/// Hidden layer: compile-time width `F`.
+type Hidden<const F: usize> = Dense<(Const<F>, usize), Rank1<F>>;
+/// Output layer: as many outputs as the head's raw layout needs (runtime).
+type OutDense = Dense<(usize, usize), (usize,)>;
+
+/// The network: five blocks (conv 5x5 s2 + BN + LReLU, conv 3x3 s1 + BN + LReLU) of widths
+/// `C1..C5`, then FC `F` + LReLU, FC `F` + LReLU, FC (raw outputs).
+#[allow(clippy::type_complexity)]
+pub(crate) struct Cnn<
+    const C1: usize,
+    const C2: usize,
+    const C3: usize,
+    const C4: usize,
+    const C5: usize,
+    const F: usize,
+> {
+    blocks: (
+        (ConvBn<C1, 5, 2>, ConvBn<C1, 3, 1>),
+        (ConvBn<C2, 5, 2>, ConvBn<C2, 3, 1>),
+        (ConvBn<C3, 5, 2>, ConvBn<C3, 3, 1>),
+        (ConvBn<C4, 5, 2>, ConvBn<C4, 3, 1>),
+        (ConvBn<C5, 5, 2>, ConvBn<C5, 3, 1>),
+    ),
+    fc1: Hidden<F>,
+    fc2: Hidden<F>,
+    out: OutDense,
+}
+
+/// Object-safe network interface, one implementation per preset.
+pub(crate) trait Backbone: Send + Sync {
+    fn convs(&self) -> Vec<(String, &dyn ConvLayer)>;
+    fn convs_mut(&mut self) -> Vec<(String, &mut dyn ConvLayer)>;
+    fn fc_tape(&self, x: Act2<OwnedTape<f32, Cpu>>, ctx: &Ctx) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError>;
+    fn fc_none(&self, x: Act2<NoneTape>, ctx: &Ctx) -> Result<Act2<NoneTape>, NetError>;
+    fn visit_fc<'a>(&'a self, out: &mut Vec<(String, &'a dyn ParamDyn)>);
+    fn visit_all_mut<'a>(&'a mut self, out: &mut Vec<(String, &'a mut dyn ParamDyn)>);
+}
+
+macro_rules! conv_list {
+    ($s:expr, $($b:tt),*) => {
+        vec![$(
+            (format!("block{}.down", $b + 1), &$s.blocks.$b.0 as _),
+            (format!("block{}.same", $b + 1), &$s.blocks.$b.1 as _),
+        )*]
+    };
+}
+macro_rules! conv_list_mut {
+    ($s:expr, $($b:tt),*) => {
+        vec![$(
+            (format!("block{}.down", $b + 1), &mut $s.$b.0 as _),
+            (format!("block{}.same", $b + 1), &mut $s.$b.1 as _),
+        )*]
+    };
+}
+
+impl<const C1: usize, const C2: usize, const C3: usize, const C4: usize, const C5: usize, const F: usize>
+    Cnn<C1, C2, C3, C4, C5, F>
+{
+    fn new(dev: &Cpu, cfg: &NetConfig) -> Result<Self, dfdx::tensor::CpuError> {
+        let mut rng = StdRng::seed_from_u64(cfg.seed);
+        let r = &mut rng;
+        let cin = cfg.input.channels();
+        let side = cfg.input.size / 32;
+        let flat = C5 * side * side;
+        let nout = head::raw_len(&cfg.output);
+        Ok(Self {
+            blocks: (
+                (ConvBn::new(dev, cin, r)?, ConvBn::new(dev, C1, r)?),
+                (ConvBn::new(dev, C1, r)?, ConvBn::new(dev, C2, r)?),
+                (ConvBn::new(dev, C2, r)?, ConvBn::new(dev, C3, r)?),
+                (ConvBn::new(dev, C3, r)?, ConvBn::new(dev, C4, r)?),
+                (ConvBn::new(dev, C4, r)?, ConvBn::new(dev, C5, r)?),
+            ),
+            fc1: Dense::new(dev, (Const, flat), (Const,), flat, F, r)?,
+            fc2: Dense::new(dev, (Const, F), (Const,), F, F, r)?,
+            out: Dense::new(dev, (nout, F), (nout,), F, nout, r)?,
+        })
+    }
+
+    fn fc<T: Tape<f32, Cpu>>(&self, x: Act2<T>, ctx: &Ctx) -> Result<Act2<T>, NetError> {
+        let x = self.fc1.fwd("fc1", x, Some(ctx.slope), ctx)?;
+        let x = self.fc2.fwd("fc2", x, Some(ctx.slope), ctx)?;
+        self.out.fwd("out", x, None, ctx)
+    }
+}
+
+impl<const C1: usize, const C2: usize, const C3: usize, const C4: usize, const C5: usize, const F: usize>
+    Backbone for Cnn<C1, C2, C3, C4, C5, F>
+{
+    fn convs(&self) -> Vec<(String, &dyn ConvLayer)> {
+        conv_list!(self, 0, 1, 2, 3, 4)
+    }
+    fn convs_mut(&mut self) -> Vec<(String, &mut dyn ConvLayer)> {
+        conv_list_mut!(self.blocks, 0, 1, 2, 3, 4)
+    }
+    fn fc_tape(&self, x: Act2<OwnedTape<f32, Cpu>>, ctx: &Ctx) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError> {
+        self.fc(x, ctx)
+    }
+    fn fc_none(&self, x: Act2<NoneTape>, ctx: &Ctx) -> Result<Act2<NoneTape>, NetError> {
+        self.fc(x, ctx)
+    }
+    fn visit_fc<'a>(&'a self, out: &mut Vec<(String, &'a dyn ParamDyn)>) {
+        self.fc1.visit("fc1", out);
+        self.fc2.visit("fc2", out);
+        self.out.visit("out", out);
+    }
+    fn visit_all_mut<'a>(&'a mut self, out: &mut Vec<(String, &'a mut dyn ParamDyn)>) {
+        let Self {
+            blocks,
+            fc1,
+            fc2,
+            out: last,
+        } = self;
+        let convs: Vec<(String, &'a mut dyn ConvLayer)> = conv_list_mut!(blocks, 0, 1, 2, 3, 4);
+        for (name, c) in convs {
+            c.visit_mut(&name, out);
+        }
+        fc1.visit_mut("fc1", out);
+        fc2.visit_mut("fc2", out);
+        last.visit_mut("out", out);
+    }
+}
+
+fn build_backbone(dev: &Cpu, cfg: &NetConfig) -> Result<Box<dyn Backbone>, dfdx::tensor::CpuError> {
+    Ok(match cfg.preset {
+        Preset::Paper => Box::new(Cnn::<64, 128, 256, 512, 1024, 1024>::new(dev, cfg)?),
+        Preset::Light => Box::new(Cnn::<16, 32, 64, 128, 256, 1024>::new(dev, cfg)?),
+        Preset::Tiny => Box::new(Cnn::<2, 4, 8, 16, 32, 16>::new(dev, cfg)?),
+    })
+}
+
+static NEXT_ID: AtomicU64 = AtomicU64::new(1);
+
+/// The regression network: a compiled preset behind a runtime choice, with its optimiser state.
+///
+/// Images are given as a flat slice of `batch` samples, each planar `channels x size x size`
+/// (RGB first, then heat maps), row-major.
+pub struct Regressor {
+    cfg: NetConfig,
+    net: Box<dyn Backbone>,
+    dev: Cpu,
+    pool: Arc<Pool>,
+    adam_step: u64,
+    id: u64,
+}
+
+impl std::fmt::Debug for Regressor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Regressor")
+            .field("config", &self.cfg)
+            .field("num_params", &self.num_params())
+            .field("adam_step", &self.adam_step)
+            .finish()
+    }
+}
+
+/// The result of a training-mode forward: the predictions and the recorded tape, to be
+/// consumed by [`Regressor::apply_gradients`].
+pub struct TrainForward {
+    out: Act2<OwnedTape<f32, Cpu>>,
+    raw: Vec<f32>,
+    predictions: Vec<Prediction>,
+    owner: u64,
+}
+
+impl std::fmt::Debug for TrainForward {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TrainForward")
+            .field("batch", &self.predictions.len())
+            .finish()
+    }
+}
+
+impl TrainForward {
+    /// Decoded predictions, one per sample.
+    pub fn predictions(&self) -> &[Prediction] {
+        &self.predictions
+    }
+    /// Raw network outputs, `batch x num_raw_outputs`, row-major.
+    pub fn raw(&self) -> &[f32] {
+        &self.raw
+    }
+}
+
+impl Regressor {
+    /// Builds a freshly initialised network (PyTorch-style uniform fan-in initialisation,
+    /// seeded by `config.seed`).
+    pub fn new(config: NetConfig) -> Result<Self, NetError> {
+        config.validate()?;
+        let dev = Cpu::default();
+        let net = build_backbone(&dev, &config).map_err(|e| dfdx_err("build", e))?;
+        Ok(Self {
+            cfg: config,
+            net,
+            dev,
+            pool: Arc::new(Pool::default()),
+            adam_step: 0,
+            id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &NetConfig {
+        &self.cfg
+    }
+
+    /// Raw outputs per sample (depends on the angle form).
+    pub fn num_raw_outputs(&self) -> usize {
+        head::raw_len(&self.cfg.output)
+    }
+
+    /// Number of trainable values.
+    pub fn num_params(&self) -> usize {
+        self.params().iter().map(|(_, p)| p.values().len()).sum()
+    }
+
+    /// Adam steps taken so far.
+    pub fn adam_step(&self) -> u64 {
+        self.adam_step
+    }
+
+    /// Clears the Adam moments and step count (e.g. before adapting to a new sequence).
+    pub fn reset_optimizer(&mut self) {
+        for (_, p) in self.params_mut() {
+            p.reset_moments();
+        }
+        self.adam_step = 0;
+    }
+
+    pub(crate) fn params(&self) -> Vec<(String, &dyn ParamDyn)> {
+        let mut out = Vec::new();
+        for (name, c) in self.net.convs() {
+            c.visit(&name, &mut out);
+        }
+        self.net.visit_fc(&mut out);
+        out
+    }
+
+    pub(crate) fn params_mut(&mut self) -> Vec<(String, &mut dyn ParamDyn)> {
+        let mut out = Vec::new();
+        self.net.visit_all_mut(&mut out);
+        out
+    }
+
+    pub(crate) fn buffers(&self) -> Vec<(String, &[f32])> {
+        let mut out = Vec::new();
+        for (name, c) in self.net.convs() {
+            c.buffers(&name, &mut out);
+        }
+        out
+    }
+
+    pub(crate) fn buffers_mut(&mut self) -> Vec<(String, &mut Vec<f32>)> {
+        let mut out = Vec::new();
+        for (name, c) in self.net.convs_mut() {
+            c.buffers_mut(&name, &mut out);
+        }
+        out
+    }
+
+    /// Checks the image slice and converts it to an NHWC tensor.
+    fn input(&self, images: &[f32]) -> Result<(usize, Vec<f32>), NetError> {
+        let n = self.cfg.input.sample_len();
+        if images.is_empty() || images.len() % n != 0 {
+            return Err(NetError::InputLength {
+                got: images.len(),
+                sample_len: n,
+            });
+        }
+        if let Some(i) = images.iter().position(|v| !v.is_finite()) {
+            return Err(NetError::NonFinite {
+                what: format!("input value {i}"),
+            });
+        }
+        let b = images.len() / n;
+        let c = self.cfg.input.channels();
+        let hw = self.cfg.input.size * self.cfg.input.size;
+        let mut nhwc = vec![0.0f32; images.len()];
+        nhwc.par_chunks_mut(n)
+            .zip(images.par_chunks(n))
+            .for_each(|(dst, src)| {
+                for ch in 0..c {
+                    for p in 0..hw {
+                        dst[p * c + ch] = src[ch * hw + p];
+                    }
+                }
+            });
+        Ok((b, nhwc))
+    }
+
+    fn ctx(&self) -> Ctx {
+        Ctx {
+            pool: self.pool.clone(),
+            slope: self.cfg.leaky_slope,
+            eps: self.cfg.bn_eps,
+        }
+    }
+
+    fn decode_all(&self, raw: &[f32]) -> Vec<Prediction> {
+        raw.chunks(self.num_raw_outputs())
+            .map(|z| head::decode(&self.cfg.output, z))
+            .collect()
+    }
+
+    /// Raw outputs with frozen weights and running BatchNorm statistics (no tape).
+    pub fn infer_raw(&self, images: &[f32]) -> Result<Vec<f32>, NetError> {
+        let (b, x) = self.input(images)?;
+        let s = self.cfg.input.size;
+        let c = self.cfg.input.channels();
+        let ctx = self.ctx();
+        let mut x: Act4<NoneTape> = self
+            .dev
+            .try_tensor_from_vec(x, (b, s, s, c))
+            .map_err(|e| dfdx_err("input", e))?;
+        for (name, layer) in self.net.convs() {
+            x = layer.fwd_none(&name, x, &ctx)?;
+        }
+        let (b, h, w, c) = *x.shape();
+        let flat = x.try_reshape_like(&(b, h * w * c)).map_err(|e| dfdx_err("flatten", e))?;
+        let out = self.net.fc_none(flat, &ctx)?;
+        Ok(out.as_vec())
+    }
+
+    /// Inference: decoded predictions with frozen weights and running BatchNorm statistics.
+    pub fn infer(&self, images: &[f32]) -> Result<Vec<Prediction>, NetError> {
+        let raw = self.infer_raw(images)?;
+        Ok(self.decode_all(&raw))
+    }
+
+    /// Training-mode forward that records the tape. With [`BnMode::BatchStats`] the running
+    /// statistics are updated here (as PyTorch's `train()` forward does).
+    pub fn forward_train(&mut self, images: &[f32], bn: BnMode) -> Result<TrainForward, NetError> {
+        let (b, x) = self.input(images)?;
+        let s = self.cfg.input.size;
+        let c = self.cfg.input.channels();
+        let ctx = self.ctx();
+        let norm = match bn {
+            BnMode::BatchStats => Norm::Batch,
+            BnMode::Frozen => Norm::Running,
+        };
+        let x = self
+            .dev
+            .try_tensor_from_vec(x, (b, s, s, c))
+            .map_err(|e| dfdx_err("input", e))?;
+        let mut x: Act4<OwnedTape<f32, Cpu>> = x.put_tape(OwnedTape::default());
+        let mut stats = Vec::new();
+        for (i, (name, layer)) in self.net.convs().into_iter().enumerate() {
+            let (y, st) = layer.fwd_tape(&name, x, norm, i == 0, &ctx)?;
+            let (bb, h, w, _) = *y.shape();
+            if let Some(st) = st {
+                stats.push((st, bb * h * w));
+            }
+            x = y;
+        }
+        let (b, h, w, c) = *x.shape();
+        let flat = x.try_reshape_like(&(b, h * w * c)).map_err(|e| dfdx_err("flatten", e))?;
+        let out = self.net.fc_tape(flat, &ctx)?;
+        let raw = out.as_vec();
+        if let Some(i) = raw.iter().position(|v| !v.is_finite()) {
+            return Err(NetError::NonFinite {
+                what: format!("network output {i}"),
+            });
+        }
+        if !stats.is_empty() {
+            let m = self.cfg.bn_momentum;
+            for ((_, layer), (st, rows)) in self.net.convs_mut().into_iter().zip(&stats) {
+                layer.update_running(st, *rows, m);
+            }
+        }
+        let predictions = self.decode_all(&raw);
+        Ok(TrainForward {
+            out,
+            raw,
+            predictions,
+            owner: self.id,
+        })
+    }
+
+    /// Back-propagates `d loss / d raw outputs` (`batch x num_raw_outputs`) through the tape of
+    /// `fwd` and returns every parameter gradient by name (no update).
+    pub(crate) fn raw_gradients(
+        &self,
+        fwd: TrainForward,
+        d_raw: Vec<f32>,
+    ) -> Result<dfdx::tensor::Gradients<f32, Cpu>, NetError> {
+        if fwd.owner != self.id {
+            return Err(NetError::ForeignForward);
+        }
+        let shape = *fwd.out.shape();
+        if d_raw.len() != shape.0 * shape.1 {
+            return Err(NetError::GradientLength {
+                got: d_raw.len(),
+                expected: shape.0 * shape.1,
+            });
+        }
+        let g = self
+            .dev
+            .try_tensor_from_vec(d_raw, shape)
+            .map_err(|e| dfdx_err("upstream gradient", e))?;
+        // Upstream gradient injection: d/d(out) of sum(out * g) with g constant is g.
+        let loss = (fwd.out * g).try_sum::<Rank0, _>().map_err(|e| dfdx_err("inject", e))?;
+        loss.try_backward().map_err(|e| dfdx_err("backward", e))
+    }
+
+    /// Updates the weights with Adam from `d loss / d prediction` per sample (the external
+    /// gradient from the geometry chain). Non-finite gradients are refused before any change.
+    pub fn apply_gradients(
+        &mut self,
+        fwd: TrainForward,
+        grads: &[PredictionGrad],
+        adam: &AdamConfig,
+    ) -> Result<(), NetError> {
+        adam.validate()?;
+        let n = self.num_raw_outputs();
+        if grads.len() != fwd.predictions.len() {
+            return Err(NetError::GradientLength {
+                got: grads.len(),
+                expected: fwd.predictions.len(),
+            });
+        }
+        let mut d_raw = vec![0.0f32; grads.len() * n];
+        for (i, g) in grads.iter().enumerate() {
+            if g.pose.len() != head::BODY_POSE_DIM || g.betas.len() != head::NUM_BETAS {
+                return Err(NetError::GradientLength {
+                    got: g.pose.len() + g.betas.len(),
+                    expected: head::BODY_POSE_DIM + head::NUM_BETAS,
+                });
+            }
+            head::decode_vjp(&self.cfg.output, &fwd.raw[i * n..(i + 1) * n], g, &mut d_raw[i * n..(i + 1) * n]);
+        }
+        self.apply_raw_gradients(fwd, d_raw, adam)
+    }
+
+    /// Like [`Regressor::apply_gradients`] with `d loss / d raw outputs` given directly
+    /// (`batch x num_raw_outputs`, row-major).
+    pub fn apply_raw_gradients(
+        &mut self,
+        fwd: TrainForward,
+        d_raw: Vec<f32>,
+        adam: &AdamConfig,
+    ) -> Result<(), NetError> {
+        adam.validate()?;
+        if let Some(i) = d_raw.iter().position(|v| !v.is_finite()) {
+            return Err(NetError::NonFinite {
+                what: format!("upstream gradient {i}"),
+            });
+        }
+        let mut grads = self.raw_gradients(fwd, d_raw)?;
+        self.adam_step += 1;
+        let t = self.adam_step;
+        for (name, p) in self.params_mut() {
+            p.adam(&mut grads, adam, t).map_err(|e| dfdx_err(&name, e))?;
+        }
+        Ok(())
+    }
+
+    /// One supervised step: forward with batch statistics, the weighted squared-error loss
+    /// against `targets` (one per sample), backward, Adam. Returns the mean loss over the batch
+    /// (before the update).
+    pub fn supervised_step(
+        &mut self,
+        images: &[f32],
+        targets: &[Prediction],
+        weights: &SupervisionWeights,
+        adam: &AdamConfig,
+    ) -> Result<f64, NetError> {
+        adam.validate()?;
+        let fwd = self.forward_train(images, BnMode::BatchStats)?;
+        if targets.len() != fwd.predictions.len() {
+            return Err(NetError::TargetCount {
+                got: targets.len(),
+                expected: fwd.predictions.len(),
+            });
+        }
+        let b = targets.len() as f32;
+        let mut total = 0.0f64;
+        let mut grads = Vec::with_capacity(targets.len());
+        for (p, t) in fwd.predictions.iter().zip(targets) {
+            if t.pose.len() != head::BODY_POSE_DIM || t.betas.len() != head::NUM_BETAS {
+                return Err(NetError::TargetCount {
+                    got: t.pose.len() + t.betas.len(),
+                    expected: head::BODY_POSE_DIM + head::NUM_BETAS,
+                });
+            }
+            let (l, mut g) = head::supervised_loss(weights, p, t);
+            total += l;
+            // Mean over the batch.
+            for v in g.pose.iter_mut().chain(g.betas.iter_mut()) {
+                *v /= b;
+            }
+            for v in g.angles.iter_mut().chain(g.trans.iter_mut()) {
+                *v /= b;
+            }
+            g.focal /= b;
+            grads.push(g);
+        }
+        let loss = total / targets.len() as f64;
+        if !loss.is_finite() {
+            return Err(NetError::NonFinite {
+                what: "supervised loss".into(),
+            });
+        }
+        self.apply_gradients(fwd, &grads, adam)?;
+        Ok(loss)
+    }
+}

@@ -1,0 +1,571 @@
+//! Ops on dfdx's gradient tape: conv2d (im2col + GEMM), fused BatchNorm + LeakyReLU, dense
+//! (+ LeakyReLU). Each op computes its forward with the kernels in `kernels.rs`, moves the input
+//! tape to the output (`split_tape` / `put_tape`) and registers a backward closure with
+//! `Tape::add_backward_op` that reads the output gradient and accumulates the input and
+//! parameter gradients through `Gradients::get_or_alloc_mut` on `ghost()`s.
+//!
+//! dfdx 0.13 has no public borrow of a tensor's data, so each parameter keeps a shared snapshot
+//! of its values (`Param::value`) beside its dfdx tensor; both are written together by
+//! [`Param::set`]. Kernels read the snapshot, so the 190 MB of `paper` weights are not copied per
+//! forward.
+
+use std::sync::{Arc, Mutex};
+
+use dfdx::shapes::{HasShape, Shape};
+use dfdx::tensor::{Cpu, CpuError, Gradients, PutTape, SplitTape, Tape, Tensor, TensorFromVec};
+
+use crate::kernels::{self, BnStats, ConvGeom};
+
+/// Activation tensor in NHWC layout: (batch, height, width, channels).
+pub(crate) type Act4<T> = Tensor<(usize, usize, usize, usize), f32, Cpu, T>;
+/// Activation tensor of features: (batch, features).
+pub(crate) type Act2<T> = Tensor<(usize, usize), f32, Cpu, T>;
+
+/// Reusable f32 buffers (im2col scratch), so hot loops do not page-fault on fresh allocations.
+#[derive(Debug, Default)]
+pub(crate) struct Pool {
+    free: Mutex<Vec<Vec<f32>>>,
+}
+
+impl Pool {
+    /// A buffer of length `n` with unspecified contents.
+    pub fn take(&self, n: usize) -> Vec<f32> {
+        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        // Best fit: the smallest buffer with enough capacity.
+        let pick = free
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.capacity() >= n)
+            .min_by_key(|(_, v)| v.capacity())
+            .map(|(i, _)| i);
+        let mut v = match pick {
+            Some(i) => free.swap_remove(i),
+            None => free.pop().unwrap_or_default(),
+        };
+        drop(free);
+        v.resize(n, 0.0);
+        v
+    }
+    /// Returns a buffer for reuse.
+    pub fn give(&self, v: Vec<f32>) {
+        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        if free.len() < 8 {
+            free.push(v);
+        }
+    }
+}
+
+/// One trainable parameter: its dfdx tensor (gradient identity on the tape), a shared snapshot of
+/// its values that the kernels read, and Adam moments.
+#[derive(Debug)]
+pub(crate) struct Param<S: Shape> {
+    /// The dfdx tensor (compile-time shape where the preset fixes it).
+    pub tensor: Tensor<S, f32, Cpu>,
+    /// Same values, shared with backward closures.
+    pub value: Arc<Vec<f32>>,
+    /// Adam first moment.
+    pub m: Vec<f32>,
+    /// Adam second moment.
+    pub v: Vec<f32>,
+}
+
+impl<S: Shape> Param<S> {
+    /// A parameter of shape `shape` with values `data` (length checked by the caller).
+    pub fn new(dev: &Cpu, shape: S, data: Vec<f32>) -> Result<Self, CpuError> {
+        let n = data.len();
+        let tensor = dev.try_tensor_from_vec(data.clone(), shape)?;
+        Ok(Self {
+            tensor,
+            value: Arc::new(data),
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+        })
+    }
+}
+
+/// Object-safe access to a parameter, for the optimiser and checkpoints.
+pub(crate) trait ParamDyn {
+    /// Dimensions of the dfdx tensor.
+    fn dims(&self) -> Vec<usize>;
+    /// Current values.
+    fn values(&self) -> &[f32];
+    /// Overwrites the values (snapshot and dfdx tensor); `src` has the parameter's length.
+    fn set(&mut self, src: &[f32]);
+    /// Resets the Adam moments.
+    fn reset_moments(&mut self);
+    /// A copy of the gradient recorded in `grads` (zeros when none).
+    fn grad(&self, grads: &mut Gradients<f32, Cpu>) -> Result<Vec<f32>, CpuError>;
+    /// One Adam step with the gradient recorded in `grads` (none recorded: no change).
+    fn adam(&mut self, grads: &mut Gradients<f32, Cpu>, cfg: &crate::AdamConfig, t: u64)
+        -> Result<(), CpuError>;
+}
+
+impl<S: Shape> ParamDyn for Param<S> {
+    fn dims(&self) -> Vec<usize> {
+        self.tensor.shape().concrete().into_iter().collect()
+    }
+    fn values(&self) -> &[f32] {
+        &self.value
+    }
+    fn set(&mut self, src: &[f32]) {
+        Arc::make_mut(&mut self.value).copy_from_slice(src);
+        self.tensor.copy_from(src);
+    }
+    fn reset_moments(&mut self) {
+        self.m.fill(0.0);
+        self.v.fill(0.0);
+    }
+    fn grad(&self, grads: &mut Gradients<f32, Cpu>) -> Result<Vec<f32>, CpuError> {
+        Ok(grads.get_or_alloc_mut(&self.tensor)?.to_vec())
+    }
+    fn adam(
+        &mut self,
+        grads: &mut Gradients<f32, Cpu>,
+        cfg: &crate::AdamConfig,
+        t: u64,
+    ) -> Result<(), CpuError> {
+        let g = grads.get_or_alloc_mut(&self.tensor)?;
+        let value = Arc::make_mut(&mut self.value);
+        kernels::adam_update(
+            value,
+            g,
+            &mut self.m,
+            &mut self.v,
+            cfg.lr,
+            (cfg.beta1, cfg.beta2),
+            cfg.eps,
+            cfg.weight_decay,
+            t,
+        );
+        self.tensor.copy_from(value);
+        Ok(())
+    }
+}
+
+/// Copies a (contiguous) tensor's values into a pooled buffer.
+fn read<S: Shape, T>(t: &Tensor<S, f32, Cpu, T>, pool: &Pool) -> Vec<f32> {
+    let mut v = pool.take(t.shape().num_elements());
+    t.copy_into(&mut v);
+    v
+}
+
+/// Takes the gradient of `$out` out of `$grads` (leaving an empty vector), for reading while
+/// other gradients are borrowed mutably; `restore!` puts it back.
+macro_rules! take_grad {
+    ($grads:expr, $out:expr) => {
+        std::mem::take(&mut **$grads.get_or_alloc_mut(&$out)?)
+    };
+}
+macro_rules! restore_grad {
+    ($grads:expr, $out:expr, $v:expr) => {
+        **$grads.get_or_alloc_mut(&$out)? = $v
+    };
+}
+
+/// conv2d on the tape: NHWC input `(b, h, w, ci)`, weight `(co, k, k, ci)`, stride `s`, zero
+/// padding `k / 2`, no bias (a BatchNorm follows). With `input_grad == false` the backward skips
+/// the input gradient (first layer).
+pub(crate) fn conv2d<T: Tape<f32, Cpu>, S: Shape>(
+    x: Act4<T>,
+    w: &Param<S>,
+    co: usize,
+    k: usize,
+    s: usize,
+    pool: &Arc<Pool>,
+    input_grad: bool,
+) -> Result<Act4<T>, CpuError> {
+    let (b, h, wd, ci) = *x.shape();
+    let g = ConvGeom {
+        batch: b,
+        h,
+        w: wd,
+        ci,
+        co,
+        k,
+        s,
+    };
+    if w.value.len() != g.w_len() {
+        return Err(CpuError::WrongNumElements);
+    }
+    let (x, mut tape) = x.split_tape();
+    let xv = read(&x, pool);
+    let mut col = pool.take(g.out_rows() * g.kkc());
+    let mut y = vec![0.0f32; g.out_len()];
+    kernels::conv_forward(&g, &xv, &w.value, &mut col, &mut y);
+    pool.give(col);
+    let out = x.device().try_tensor_from_vec(y, (b, g.ho(), g.wo(), co))?;
+    if T::OWNS_TAPE {
+        let (x_g, w_g, out_g) = (x.ghost(), w.tensor.ghost(), out.ghost());
+        let wv = w.value.clone();
+        let pool = pool.clone();
+        tape.add_backward_op(move |grads| {
+            let gy = take_grad!(grads, out_g);
+            let mut gw = take_grad!(grads, w_g);
+            let mut col = pool.take(g.out_rows() * g.kkc());
+            let mut dcol = if input_grad {
+                pool.take(g.out_rows() * g.kkc())
+            } else {
+                Vec::new()
+            };
+            let gx = if input_grad {
+                Some(grads.get_or_alloc_mut(&x_g)?)
+            } else {
+                None
+            };
+            kernels::conv_backward(
+                &g,
+                &xv,
+                &wv,
+                &gy,
+                &mut gw,
+                gx.map(|v| &mut v[..]),
+                &mut col,
+                &mut dcol,
+            );
+            restore_grad!(grads, w_g, gw);
+            restore_grad!(grads, out_g, gy);
+            pool.give(col);
+            pool.give(dcol);
+            pool.give(xv);
+            Ok(())
+        });
+    } else {
+        pool.give(xv);
+    }
+    Ok(out.put_tape(tape))
+}
+
+/// How a BatchNorm layer normalises.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum BnUse<'a> {
+    /// Batch statistics (gradient flows through them); `eps`.
+    Batch(f32),
+    /// Given statistics (mean, 1/std), treated as constants.
+    Fixed(&'a [f32], &'a [f32]),
+}
+
+/// Fused BatchNorm + LeakyReLU on the tape over an NHWC tensor. Returns the output and the
+/// statistics used (batch statistics in `Batch` mode, for the running averages).
+pub(crate) fn bn_lrelu<T: Tape<f32, Cpu>, S: Shape>(
+    x: Act4<T>,
+    gamma: &Param<S>,
+    beta: &Param<S>,
+    mode: BnUse<'_>,
+    slope: f32,
+    pool: &Arc<Pool>,
+) -> Result<(Act4<T>, BnStats), CpuError> {
+    let shape = *x.shape();
+    let c = shape.3;
+    let rows = shape.0 * shape.1 * shape.2;
+    if gamma.value.len() != c || beta.value.len() != c {
+        return Err(CpuError::WrongNumElements);
+    }
+    let (x, mut tape) = x.split_tape();
+    let xv = read(&x, pool);
+    let (stats, batch) = match mode {
+        BnUse::Batch(eps) => (kernels::batch_stats(rows, c, &xv, eps), true),
+        BnUse::Fixed(mean, inv_std) => (
+            BnStats {
+                mean: mean.to_vec(),
+                inv_std: inv_std.to_vec(),
+                batch_var: Vec::new(),
+            },
+            false,
+        ),
+    };
+    let mut y = vec![0.0f32; rows * c];
+    kernels::bn_lrelu_forward(
+        rows,
+        c,
+        &xv,
+        &stats.mean,
+        &stats.inv_std,
+        &gamma.value,
+        &beta.value,
+        slope,
+        &mut y,
+    );
+    let out = x.device().try_tensor_from_vec(y, shape)?;
+    if T::OWNS_TAPE {
+        let (x_g, g_g, b_g, out_g) = (x.ghost(), gamma.tensor.ghost(), beta.tensor.ghost(), out.ghost());
+        let (gv, bv) = (gamma.value.clone(), beta.value.clone());
+        let (mean, inv_std) = (stats.mean.clone(), stats.inv_std.clone());
+        let pool = pool.clone();
+        tape.add_backward_op(move |grads| {
+            let gy = take_grad!(grads, out_g);
+            let mut dgamma = take_grad!(grads, g_g);
+            let mut dbeta = take_grad!(grads, b_g);
+            let gx = grads.get_or_alloc_mut(&x_g)?;
+            kernels::bn_lrelu_backward(
+                rows, c, &xv, &mean, &inv_std, &gv, &bv, slope, batch, &gy, &mut dgamma,
+                &mut dbeta, gx,
+            );
+            restore_grad!(grads, g_g, dgamma);
+            restore_grad!(grads, b_g, dbeta);
+            restore_grad!(grads, out_g, gy);
+            pool.give(xv);
+            Ok(())
+        });
+    } else {
+        pool.give(xv);
+    }
+    Ok((out.put_tape(tape), stats))
+}
+
+/// Dense layer on the tape: `(b, i) -> (b, o)`, weight `(o, i)`, bias `(o)`, LeakyReLU when
+/// `slope` is given. The input gradient is skipped when `input_grad == false`.
+pub(crate) fn dense<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
+    x: Act2<T>,
+    w: &Param<SW>,
+    bias: &Param<SB>,
+    slope: Option<f32>,
+    pool: &Arc<Pool>,
+    input_grad: bool,
+) -> Result<Act2<T>, CpuError> {
+    let (b, i) = *x.shape();
+    let o = bias.value.len();
+    if w.value.len() != o * i {
+        return Err(CpuError::WrongNumElements);
+    }
+    let (x, mut tape) = x.split_tape();
+    let xv = read(&x, pool);
+    let mut y = vec![0.0f32; b * o];
+    kernels::dense_forward(b, i, o, &xv, &w.value, &bias.value, slope, &mut y);
+    let keep_y = if T::OWNS_TAPE && slope.is_some() {
+        y.clone()
+    } else {
+        Vec::new()
+    };
+    let out = x.device().try_tensor_from_vec(y, (b, o))?;
+    if T::OWNS_TAPE {
+        let (x_g, w_g, b_g, out_g) = (x.ghost(), w.tensor.ghost(), bias.tensor.ghost(), out.ghost());
+        let wv = w.value.clone();
+        let pool = pool.clone();
+        tape.add_backward_op(move |grads| {
+            let gy = take_grad!(grads, out_g);
+            let mut dw = take_grad!(grads, w_g);
+            let mut db = take_grad!(grads, b_g);
+            let gx = if input_grad {
+                Some(grads.get_or_alloc_mut(&x_g)?)
+            } else {
+                None
+            };
+            kernels::dense_backward(
+                b,
+                i,
+                o,
+                &xv,
+                &wv,
+                &keep_y,
+                slope,
+                &gy,
+                &mut dw,
+                &mut db,
+                gx.map(|v| &mut v[..]),
+            );
+            restore_grad!(grads, w_g, dw);
+            restore_grad!(grads, b_g, db);
+            restore_grad!(grads, out_g, gy);
+            pool.give(xv);
+            Ok(())
+        });
+    } else {
+        pool.give(xv);
+    }
+    Ok(out.put_tape(tape))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::reference;
+    use dfdx::tensor::OwnedTape;
+    use dfdx::tensor_ops::{Backward, SumTo};
+    use rand::{Rng, SeedableRng};
+
+    fn rand_vec(rng: &mut rand::rngs::StdRng, n: usize) -> Vec<f32> {
+        (0..n).map(|_| rng.gen_range(-1.0f32..1.0)).collect()
+    }
+    fn f64v(v: &[f32]) -> Vec<f64> {
+        v.iter().map(|x| *x as f64).collect()
+    }
+    fn dotf(a: &[f64], b: &[f32]) -> f64 {
+        a.iter().zip(b).map(|(x, y)| x * *y as f64).sum()
+    }
+
+    /// Central differences of `f` at `x` for the listed indices.
+    fn fd(f: &dyn Fn(&[f64]) -> f64, x: &[f64], idx: &[usize], h: f64) -> Vec<f64> {
+        idx.iter()
+            .map(|&i| {
+                let mut a = x.to_vec();
+                let mut b = x.to_vec();
+                a[i] += h;
+                b[i] -= h;
+                (f(&a) - f(&b)) / (2.0 * h)
+            })
+            .collect()
+    }
+
+    fn assert_close(what: &str, analytic: &[f32], numeric: &[f64], rel: f64) {
+        let scale = numeric.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-6);
+        for (i, (a, n)) in analytic.iter().zip(numeric).enumerate() {
+            let err = (*a as f64 - n).abs();
+            assert!(
+                err <= rel * scale,
+                "{what}[{i}]: analytic {a} numeric {n} (scale {scale})"
+            );
+        }
+    }
+
+    fn sample_idx(rng: &mut rand::rngs::StdRng, n: usize, k: usize) -> Vec<usize> {
+        (0..k).map(|_| rng.gen_range(0..n)).collect()
+    }
+
+    fn conv_case(g: ConvGeom, seed: u64) {
+        let dev = Cpu::default();
+        let pool = Arc::new(Pool::default());
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let xv = rand_vec(&mut rng, g.in_len());
+        let wv = rand_vec(&mut rng, g.w_len());
+        let gy = rand_vec(&mut rng, g.out_len());
+        let w = Param::new(&dev, (g.co, g.k, g.k, g.ci), wv.clone()).unwrap();
+        let x_id = dev.tensor_from_vec(xv.clone(), (g.batch, g.h, g.w, g.ci));
+        let x: Act4<OwnedTape<f32, Cpu>> = x_id.clone().put_tape(OwnedTape::default());
+        let y = conv2d(x, &w, g.co, g.k, g.s, &pool, true).unwrap();
+        assert_eq!(*y.shape(), (g.batch, g.ho(), g.wo(), g.co));
+        // Values against the naive f64 reference.
+        let yref = reference::conv(&g, &f64v(&xv), &f64v(&wv));
+        let yv = y.as_vec();
+        assert_close("conv value", &yv, &yref, 1e-5);
+        // Gradients of sum(y * gy) against central differences of the f64 reference.
+        let gyt = dev.tensor_from_vec(gy.clone(), *y.shape());
+        let mut grads = (y * gyt).sum::<dfdx::shapes::Rank0, _>().backward();
+        let gx = grads.get_or_alloc_mut(&x_id).unwrap().to_vec();
+        let gw = w.grad(&mut grads).unwrap();
+        let (x64, w64) = (f64v(&xv), f64v(&wv));
+        let lx = |xp: &[f64]| dotf(&reference::conv(&g, xp, &w64), &gy);
+        let lw = |wp: &[f64]| dotf(&reference::conv(&g, &x64, wp), &gy);
+        let ix = sample_idx(&mut rng, g.in_len(), 60);
+        let iw = sample_idx(&mut rng, g.w_len(), 60);
+        let nx = fd(&lx, &x64, &ix, 1e-3);
+        let nw = fd(&lw, &w64, &iw, 1e-3);
+        let ax: Vec<f32> = ix.iter().map(|&i| gx[i]).collect();
+        let aw: Vec<f32> = iw.iter().map(|&i| gw[i]).collect();
+        assert_close("conv dx", &ax, &nx, 1e-4);
+        assert_close("conv dw", &aw, &nw, 1e-4);
+        // A no-tape forward gives the same values.
+        let xn = dev.tensor_from_vec(xv, (g.batch, g.h, g.w, g.ci));
+        let yn = conv2d(xn, &w, g.co, g.k, g.s, &pool, true).unwrap();
+        assert_eq!(yn.as_vec(), yv);
+    }
+
+    #[test]
+    fn conv2d_matches_reference_and_finite_differences() {
+        let base = ConvGeom { batch: 2, h: 9, w: 7, ci: 3, co: 4, k: 5, s: 2 };
+        conv_case(base, 1);
+        conv_case(ConvGeom { k: 3, s: 1, ci: 5, co: 6, ..base }, 2);
+        conv_case(ConvGeom { batch: 1, h: 8, w: 8, k: 5, s: 2, ci: 1, co: 3 }, 3);
+        conv_case(ConvGeom { batch: 3, h: 2, w: 2, k: 3, s: 1, ci: 4, co: 2 }, 4);
+        // Large enough that GEMM runs threaded.
+        conv_case(ConvGeom { batch: 2, h: 16, w: 16, ci: 16, co: 32, k: 3, s: 1 }, 5);
+    }
+
+    fn bn_case(rows_b: usize, c: usize, batch: bool, seed: u64) {
+        let dev = Cpu::default();
+        let pool = Arc::new(Pool::default());
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let (b, h, w) = (rows_b, 3, 2);
+        let rows = b * h * w;
+        let xv: Vec<f32> = rand_vec(&mut rng, rows * c).iter().map(|v| 2.0 * v + 0.3).collect();
+        let gv: Vec<f32> = rand_vec(&mut rng, c).iter().map(|v| 1.0 + 0.5 * v).collect();
+        let bv = rand_vec(&mut rng, c);
+        let rm = rand_vec(&mut rng, c);
+        let rv: Vec<f32> = rand_vec(&mut rng, c).iter().map(|v| 1.0 + 0.5 * v).collect();
+        let gy = rand_vec(&mut rng, rows * c);
+        let eps = 1e-5f32;
+        let slope = 0.05f32;
+        let gamma = Param::new(&dev, (c,), gv.clone()).unwrap();
+        let beta = Param::new(&dev, (c,), bv.clone()).unwrap();
+        let inv: Vec<f32> = rv.iter().map(|v| 1.0 / (v + eps).sqrt()).collect();
+        let mode = if batch { BnUse::Batch(eps) } else { BnUse::Fixed(&rm, &inv) };
+        let x_id = dev.tensor_from_vec(xv.clone(), (b, h, w, c));
+        let x: Act4<OwnedTape<f32, Cpu>> = x_id.clone().put_tape(OwnedTape::default());
+        let (y, _) = bn_lrelu(x, &gamma, &beta, mode, slope, &pool).unwrap();
+        let (rm64, rv64) = (f64v(&rm), f64v(&rv));
+        let frozen = if batch { None } else { Some((&rm64[..], &rv64[..])) };
+        let reff = |x: &[f64], g: &[f64], bb: &[f64]| {
+            reference::bn_lrelu(rows, c, x, g, bb, frozen, eps as f64, slope as f64)
+        };
+        let (x64, g64, b64) = (f64v(&xv), f64v(&gv), f64v(&bv));
+        let yv = y.as_vec();
+        assert_close("bn value", &yv, &reff(&x64, &g64, &b64), 1e-5);
+        let gyt = dev.tensor_from_vec(gy.clone(), *y.shape());
+        let mut grads = (y * gyt).sum::<dfdx::shapes::Rank0, _>().backward();
+        let gx = grads.get_or_alloc_mut(&x_id).unwrap().to_vec();
+        let gg = gamma.grad(&mut grads).unwrap();
+        let gb = beta.grad(&mut grads).unwrap();
+        let all_x: Vec<usize> = (0..rows * c).collect();
+        let all_c: Vec<usize> = (0..c).collect();
+        let nx = fd(&|p| dotf(&reff(p, &g64, &b64), &gy), &x64, &all_x, 1e-6);
+        let ng = fd(&|p| dotf(&reff(&x64, p, &b64), &gy), &g64, &all_c, 1e-6);
+        let nb = fd(&|p| dotf(&reff(&x64, &g64, p), &gy), &b64, &all_c, 1e-6);
+        assert_close("bn dx", &gx, &nx, 1e-4);
+        assert_close("bn dgamma", &gg, &ng, 1e-4);
+        assert_close("bn dbeta", &gb, &nb, 1e-4);
+    }
+
+    #[test]
+    fn bn_lrelu_matches_reference_and_finite_differences() {
+        bn_case(2, 5, true, 11);
+        bn_case(3, 3, false, 12);
+        bn_case(1, 40, true, 13);
+    }
+
+    #[test]
+    fn dense_matches_reference_and_finite_differences() {
+        for (b, i, o, slope, seed) in [(1usize, 37usize, 20usize, Some(0.05f32), 21u64), (5, 70, 90, None, 22), (8, 40, 33, Some(0.1), 23)] {
+            let dev = Cpu::default();
+            let pool = Arc::new(Pool::default());
+            let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+            let xv = rand_vec(&mut rng, b * i);
+            let wv = rand_vec(&mut rng, o * i);
+            let bv = rand_vec(&mut rng, o);
+            let gy = rand_vec(&mut rng, b * o);
+            let w = Param::new(&dev, (o, i), wv.clone()).unwrap();
+            let bias = Param::new(&dev, (o,), bv.clone()).unwrap();
+            let x_id = dev.tensor_from_vec(xv.clone(), (b, i));
+            let x: Act2<OwnedTape<f32, Cpu>> = x_id.clone().put_tape(OwnedTape::default());
+            let y = dense(x, &w, &bias, slope, &pool, true).unwrap();
+            let s64 = slope.map(|s| s as f64);
+            let (x64, w64, b64) = (f64v(&xv), f64v(&wv), f64v(&bv));
+            let yv = y.as_vec();
+            assert_close("dense value", &yv, &reference::dense(b, i, o, &x64, &w64, &b64, s64), 1e-5);
+            let gyt = dev.tensor_from_vec(gy.clone(), (b, o));
+            let mut grads = (y * gyt).sum::<dfdx::shapes::Rank0, _>().backward();
+            let gx = grads.get_or_alloc_mut(&x_id).unwrap().to_vec();
+            let gw = w.grad(&mut grads).unwrap();
+            let gb = bias.grad(&mut grads).unwrap();
+            let ix: Vec<usize> = (0..b * i).collect();
+            let iw = sample_idx(&mut rng, o * i, 80);
+            let ib: Vec<usize> = (0..o).collect();
+            let nx = fd(&|p| dotf(&reference::dense(b, i, o, p, &w64, &b64, s64), &gy), &x64, &ix, 1e-6);
+            let nw = fd(&|p| dotf(&reference::dense(b, i, o, &x64, p, &b64, s64), &gy), &w64, &iw, 1e-6);
+            let nb = fd(&|p| dotf(&reference::dense(b, i, o, &x64, &w64, p, s64), &gy), &b64, &ib, 1e-6);
+            assert_close("dense dx", &gx, &nx, 1e-4);
+            let aw: Vec<f32> = iw.iter().map(|&k| gw[k]).collect();
+            assert_close("dense dw", &aw, &nw, 1e-4);
+            assert_close("dense db", &gb, &nb, 1e-4);
+        }
+    }
+
+    #[test]
+    fn param_set_updates_snapshot_and_tensor() {
+        let dev = Cpu::default();
+        let mut p = Param::new(&dev, (3,), vec![1.0, 2.0, 3.0]).unwrap();
+        let shared = p.value.clone(); // a backward closure still holding the old snapshot
+        p.set(&[4.0, 5.0, 6.0]);
+        assert_eq!(p.values(), &[4.0, 5.0, 6.0]);
+        assert_eq!(p.tensor.as_vec(), vec![4.0, 5.0, 6.0]);
+        assert_eq!(*shared, vec![1.0, 2.0, 3.0]);
+    }
+}
