@@ -4,7 +4,8 @@
 //! cargo run --release -p mocap-smpl --example pose_builtin [OUT_DIR]
 //! ```
 //!
-//! `OUT_DIR` defaults to `out/pose_builtin`.
+//! `OUT_DIR` defaults to `out/pose_builtin`. Also saves the model as `builtin_model.npz`
+//! (SMPL's `.npz` layout, loadable by smplx through `data_struct`).
 
 use mocap_smpl::{BodyModel, ForwardInput, Pose, Workspace, NUM_JOINTS};
 use std::fmt::Write as _;
@@ -66,7 +67,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let model = BodyModel::builtin();
     let nb = model.num_betas();
     let mut ws = Workspace::new();
-    let mut shaped = |beta: usize, value: f32| {
+    let npz = out.join("builtin_model.npz");
+    model.save_npz(&npz)?;
+    println!("wrote {} (the model itself, SMPL .npz layout)", npz.display());
+    let shaped = |beta: usize, value: f32| {
         let mut b = vec![0.0f32; nb];
         b[beta] = value;
         b

@@ -167,3 +167,18 @@ fn generate() -> ModelData {
         parents: SMPL_PARENTS,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn generation_is_deterministic() {
+        let a = generate();
+        let b = generate();
+        assert!(a == b, "two generations differ");
+        let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
+        assert_eq!(bits(&a.v_template), bits(&b.v_template));
+        assert_eq!(bits(&a.posedirs), bits(&b.posedirs));
+    }
+}

@@ -25,6 +25,16 @@ impl Core {
     fn dir(&self) -> V3 {
         normalize(sub(self.b, self.a))
     }
+    /// Distance of `p` outside the core: radial distance from the axis beyond the local
+    /// radius, plus (linearly) how far `p` lies past either end along the axis.
+    fn distance(&self, p: V3) -> f64 {
+        let len = norm(sub(self.b, self.a));
+        let dir = self.dir();
+        let u = dot(sub(p, self.a), dir);
+        let t = (u / len).clamp(0.0, 1.0);
+        let axial = sub(p, add(self.a, scale(dir, u)));
+        norm(axial) - self.radius(t) + (-u).max(u - len).max(0.0)
+    }
 }
 
 /// One core per joint, SMPL order.
@@ -53,10 +63,10 @@ pub(crate) fn cores(j: &[V3; NUM_JOINTS]) -> [Core; NUM_JOINTS] {
         c(j[6], j[9], 0.125, 0.130, 6, 9),
         l_ankle,
         m(l_ankle),
-        c(j[9], j[12], 0.130, 0.090, 9, 12),
+        c(j[9], [0.0, 0.25, -0.012], 0.130, 0.100, 9, 12),
         l_foot,
         m(l_foot),
-        c(j[12], j[15], 0.055, 0.055, 12, 15),
+        c([0.0, 0.27, -0.012], j[15], 0.056, 0.054, 12, 15),
         l_collar,
         m(l_collar),
         c([0.0, 0.41, 0.03], [0.0, 0.49, 0.0], 0.085, 0.085, 15, 15),
@@ -81,14 +91,10 @@ fn children(k: usize) -> impl Iterator<Item = usize> {
 pub(crate) fn skinning_weights(mesh: &Mesh, cores: &[Core; NUM_JOINTS]) -> Vec<[f64; NUM_JOINTS]> {
     let mut w = vec![[0.0; NUM_JOINTS]; mesh.verts.len()];
     for (v, row) in mesh.verts.iter().zip(w.iter_mut()) {
-        let mut d = [0.0; NUM_JOINTS];
-        for (k, core) in cores.iter().enumerate() {
-            let t = segment_t(*v, core.a, core.b);
-            d[k] = norm(sub(*v, lerp(core.a, core.b, t))) - core.radius(t);
-        }
+        let d: [f64; NUM_JOINTS] = std::array::from_fn(|k| cores[k].distance(*v));
         let best = (0..NUM_JOINTS).fold(0, |b, k| if d[k] < d[b] { k } else { b });
         let t = segment_t(*v, cores[best].a, cores[best].b);
-        let sigma = 0.35 * cores[best].radius(t).max(0.015);
+        let sigma = (0.6 * cores[best].radius(t)).clamp(0.008, 0.025);
         let mut cand = vec![best];
         if best > 0 {
             cand.push(SMPL_PARENTS[best] as usize);
@@ -144,27 +150,35 @@ pub(crate) fn joint_regressor(mesh: &Mesh, joints: &[V3; NUM_JOINTS]) -> Vec<Vec
         .iter()
         .map(|&jp| {
             let dmin = mesh.verts.iter().map(|&v| norm(sub(v, jp))).fold(f64::INFINITY, f64::min);
-            let mut rho = 1.6 * dmin + 0.01;
+            let mut rho = 1.3 * dmin + 0.01;
+            let mut cap = 250;
             loop {
-                if let Some(row) = tilted_ring(mesh, jp, rho) {
+                if let Some(row) = tilted_ring(mesh, jp, rho, cap) {
                     return row;
                 }
                 rho *= 1.25;
+                cap += 100;
             }
         })
         .collect()
 }
 
-fn tilted_ring(mesh: &Mesh, jp: V3, rho: f64) -> Option<Vec<(usize, f64)>> {
-    let sel: Vec<(usize, V3, f64)> = mesh
+/// At most `cap` vertices within `rho` of the joint (the nearest ones), or `None` if their
+/// weighted mean cannot be made the joint.
+fn tilted_ring(mesh: &Mesh, jp: V3, rho: f64, cap: usize) -> Option<Vec<(usize, f64)>> {
+    let mut near: Vec<(f64, usize)> = mesh
         .verts
         .iter()
         .enumerate()
-        .filter_map(|(i, &v)| {
-            let x = sub(v, jp);
-            let d = norm(x);
-            (d < rho).then(|| (i, x, (-(2.0 * d / rho).powi(2)).exp()))
-        })
+        .map(|(i, &v)| (norm(sub(v, jp)), i))
+        .filter(|&(d, _)| d < rho)
+        .collect();
+    near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    near.truncate(cap);
+    near.sort_by_key(|&(_, i)| i);
+    let sel: Vec<(usize, V3, f64)> = near
+        .iter()
+        .map(|&(d, i)| (i, sub(mesh.verts[i], jp), (-(2.0 * d / rho).powi(2)).exp()))
         .collect();
     if sel.len() < 8 {
         return None;
