@@ -63,12 +63,9 @@ pub struct SegmentationTarget {
     mask: Mask,
     factor: u32,
     foreground: Vec<[u32; 2]>,
-    /// Per pixel (row-major): index into `foreground`, or NONE.
-    fg_index: Vec<u32>,
-    /// Column-major `x * h + y`: the largest foreground row `<= y` in column x, or NONE.
-    col_prev: Vec<u32>,
-    /// Column-major `x * h + y`: the smallest foreground row `>= y` in column x, or NONE.
-    col_next: Vec<u32>,
+    /// Column-major `x * h + y`: the foreground pixels (indices into `foreground`, or NONE) of
+    /// column x at the largest row `<= y` and at the smallest row `>= y`.
+    columns: Vec<[u32; 2]>,
     /// Per pixel (row-major): index into `foreground` of a nearest foreground pixel, or NONE.
     edt_nearest: Vec<u32>,
     /// Bounding box of the foreground pixels: `[x_min, y_min]`, `[x_max, y_max]`.
@@ -96,21 +93,21 @@ impl SegmentationTarget {
         for (k, p) in foreground.iter().enumerate() {
             fg_index[p[1] as usize * w + p[0] as usize] = k as u32;
         }
-        let (mut col_prev, mut col_next) = (vec![NONE; w * h], vec![NONE; w * h]);
+        let mut columns = vec![[NONE; 2]; w * h];
         for x in 0..w {
             let mut last = NONE;
             for y in 0..h {
-                if mask.is_foreground(x, y) {
-                    last = y as u32;
+                if fg_index[y * w + x] != NONE {
+                    last = fg_index[y * w + x];
                 }
-                col_prev[x * h + y] = last;
+                columns[x * h + y][0] = last;
             }
             let mut next = NONE;
             for y in (0..h).rev() {
-                if mask.is_foreground(x, y) {
-                    next = y as u32;
+                if fg_index[y * w + x] != NONE {
+                    next = fg_index[y * w + x];
                 }
-                col_next[x * h + y] = next;
+                columns[x * h + y][1] = next;
             }
         }
         let bbox = foreground.iter().fold(None, |b: Option<([i64; 2], [i64; 2])>, p| {
@@ -120,16 +117,7 @@ impl SegmentationTarget {
                 Some((lo, hi)) => ([lo[0].min(x), lo[1].min(y)], [hi[0].max(x), hi[1].max(y)]),
             })
         });
-        let mut target = Self {
-            mask,
-            factor,
-            foreground,
-            fg_index,
-            col_prev,
-            col_next,
-            edt_nearest: Vec::new(),
-            bbox,
-        };
+        let mut target = Self { mask, factor, foreground, columns, edt_nearest: Vec::new(), bbox };
         target.edt_nearest = target.distance_transform();
         Ok(target)
     }
@@ -145,51 +133,53 @@ impl SegmentationTarget {
         }
         let (mut f, mut out) = (vec![0.0; w], vec![(0.0, 0); w]);
         let (mut v, mut z) = (Vec::new(), Vec::new());
-        let mut rows = vec![NONE; w];
+        let mut column_best = vec![NONE; w];
         for y in 0..h {
             for x in 0..w {
-                let j = self.column_nearest(x, y as f64);
-                rows[x] = j;
-                f[x] = if j == NONE { f64::INFINITY } else { (y as f64 - f64::from(j)).powi(2) };
+                let k = self.column_nearest(x, y as f64);
+                column_best[x] = k;
+                f[x] = if k == NONE {
+                    f64::INFINITY
+                } else {
+                    (y as f64 - self.fg_point(k)[1]).powi(2)
+                };
             }
             edt::lower_envelope(&f, &mut out, &mut v, &mut z);
             for x in 0..w {
                 let s = out[x].1;
                 if s != usize::MAX {
-                    nearest[y * w + x] = self.fg_index[rows[s] as usize * w + s];
+                    nearest[y * w + x] = column_best[s];
                 }
             }
         }
         nearest
     }
 
-    /// The nearest foreground row to `y` in column `x` (smaller row on a tie), or NONE.
+    /// The foreground pixel of column `x` nearest to height `y` (the upper one on a tie), or
+    /// NONE.
     fn column_nearest(&self, x: usize, y: f64) -> u32 {
-        let mut best = (f64::INFINITY, NONE);
-        for j in self.column_candidates(x, y) {
-            let d = (y - f64::from(j)).abs();
-            if d < best.0 || (d == best.0 && j < best.1) {
-                best = (d, j);
-            }
+        let mut best = Nearest::NONE;
+        for k in self.column_candidates(x, y) {
+            best.offer((y - self.fg_point(k)[1]).abs(), k);
         }
-        best.1
+        best.index
     }
 
-    /// The foreground rows of column `x` that can be nearest to height `y`: the last at or
-    /// above it and the first below it (NONE entries filtered out).
+    /// The foreground pixels of column `x` that can be nearest to height `y`: the last at or
+    /// above it and the first below it (indices into `foreground`; NONE where there is none).
     #[inline]
     fn column_candidates(&self, x: usize, y: f64) -> impl Iterator<Item = u32> {
         let h = self.height();
         let base = x * h;
         let (a, b) = if y <= 0.0 {
-            (NONE, self.col_next[base])
+            (NONE, self.columns[base][1])
         } else if y >= (h - 1) as f64 {
-            (self.col_prev[base + h - 1], NONE)
+            (self.columns[base + h - 1][0], NONE)
         } else {
             let r = y.floor() as usize;
-            (self.col_prev[base + r], self.col_next[base + r + 1])
+            (self.columns[base + r][0], self.columns[base + r + 1][1])
         };
-        [a, b].into_iter().filter(|&j| j != NONE)
+        [a, b].into_iter().filter(|&k| k != NONE)
     }
 
     /// Width of the (downsampled) grid.
@@ -244,9 +234,8 @@ impl SegmentationTarget {
         let seed = self.edt_nearest[qy * w + qx];
         best.offer(squared_distance(p, self.fg_point(seed)), seed);
         let column = |x: usize, best: &mut Nearest| {
-            for j in self.column_candidates(x, p[1]) {
-                let k = self.fg_index[j as usize * w + x];
-                best.offer(squared_distance(p, [x as f64, f64::from(j)]), k);
+            for k in self.column_candidates(x, p[1]) {
+                best.offer(squared_distance(p, self.fg_point(k)), k);
             }
         };
         for x in (0..=qx).rev() {
@@ -481,7 +470,7 @@ impl SegmentationLoss {
                     .par_iter_mut()
                     .zip(target.foreground.par_iter())
                     .with_min_len(MIN_PER_TASK)
-                    .for_each(|(u, m)| *u = grid.nearest(pts, [f64::from(m[0]), f64::from(m[1])]));
+                    .for_each(|(u, m)| *u = grid.nearest([f64::from(m[0]), f64::from(m[1])]));
             }
         }
         Ok(self.finish(target, ws, grad))
@@ -588,9 +577,9 @@ impl SegmentationLoss {
         let mut data = vec![0.0f32; w * h];
         if !ws.points.is_empty() && w > 0 && h > 0 {
             ws.grid.rebuild(&ws.points, [0, 0], [w as i64 - 1, h as i64 - 1]);
-            let (grid, pts) = (&ws.grid, &ws.points);
+            let grid = &ws.grid;
             data.par_iter_mut().enumerate().with_min_len(MIN_PER_TASK).for_each(|(i, d)| {
-                *d = grid.nearest(pts, [(i % w) as f64, (i / w) as f64]).d2 as f32;
+                *d = grid.nearest([(i % w) as f64, (i / w) as f64]).d2 as f32;
             });
         }
         Ok(ImageGrid::from_vec(w, h, data)?)

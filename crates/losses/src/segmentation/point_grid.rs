@@ -14,9 +14,13 @@ pub(crate) struct PointGrid {
     origin: [f64; 2],
     cell: f64,
     cells: [usize; 2],
+    /// Per cell, the start of its points in `sorted` (one extra entry at the end).
     start: Vec<u32>,
-    items: Vec<u32>,
+    /// The points grouped by cell, with their indices.
+    sorted: Vec<([f64; 2], u32)>,
+    /// Scratch: each point's cell, then the fill position per cell.
     cell_of: Vec<u32>,
+    fill: Vec<u32>,
 }
 
 /// Aim for about this many points per cell.
@@ -51,12 +55,14 @@ impl PointGrid {
         for c in 0..num_cells {
             self.start[c + 1] += self.start[c];
         }
-        self.items.clear();
-        self.items.resize(points.len(), 0);
-        let mut fill = self.start.clone();
-        for (i, &c) in self.cell_of.iter().enumerate() {
-            self.items[fill[c as usize] as usize] = i as u32;
-            fill[c as usize] += 1;
+        self.sorted.clear();
+        self.sorted.resize(points.len(), ([0.0; 2], 0));
+        self.fill.clear();
+        self.fill.extend_from_slice(&self.start[..num_cells]);
+        for (i, (&c, &p)) in self.cell_of.iter().zip(points).enumerate() {
+            let slot = &mut self.fill[c as usize];
+            self.sorted[*slot as usize] = (p, i as u32);
+            *slot += 1;
         }
     }
 
@@ -74,18 +80,18 @@ impl PointGrid {
         k
     }
 
-    /// The nearest of `points` (those the grid was built over) to `q`.
-    pub(crate) fn nearest(&self, points: &[[f64; 2]], q: [f64; 2]) -> Nearest {
+    /// The nearest of the points the grid was built over to `q`.
+    pub(crate) fn nearest(&self, q: [f64; 2]) -> Nearest {
         let mut best = Nearest::NONE;
-        if points.is_empty() {
+        if self.sorted.is_empty() {
             return best;
         }
         let qc = [self.cell_index(0, q[0]) as i64, self.cell_index(1, q[1]) as i64];
         let [nx, ny] = [self.cells[0] as i64, self.cells[1] as i64];
         let visit = |cx: i64, cy: i64, best: &mut Nearest| {
             let c = (cy * nx + cx) as usize;
-            for &i in &self.items[self.start[c] as usize..self.start[c + 1] as usize] {
-                best.offer(super::squared_distance(points[i as usize], q), i);
+            for &(p, i) in &self.sorted[self.start[c] as usize..self.start[c + 1] as usize] {
+                best.offer(super::squared_distance(p, q), i);
             }
         };
         let mut r = 0i64;
@@ -126,5 +132,39 @@ impl PointGrid {
             }
             r += 1;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_support::Rng;
+
+    /// Points and queries on the integer lattice, so that many distances tie exactly, also with
+    /// the stopping bounds (cell edges are integers for cells of side >= 1).
+    #[test]
+    fn nearest_equals_a_scan_of_every_point_with_exact_ties() {
+        let mut rng = Rng::new(3);
+        let mut grid = PointGrid::default();
+        for n in [1, 2, 5, 30, 200, 2000] {
+            for spread in [3.0, 20.0, 60.0] {
+                let points: Vec<[f64; 2]> = (0..n)
+                    .map(|_| [rng.uniform(-5.0, spread).floor(), rng.uniform(-5.0, spread).floor()])
+                    .collect();
+                grid.rebuild(&points, [0, 0], [spread as i64, (spread / 2.0) as i64]);
+                for qy in -8..(spread as i64 + 8) {
+                    for qx in -8..(spread as i64 + 8) {
+                        let q = [qx as f64, qy as f64];
+                        let mut best = Nearest::NONE;
+                        for (i, &p) in points.iter().enumerate() {
+                            best.offer(super::super::squared_distance(p, q), i as u32);
+                        }
+                        assert_eq!(grid.nearest(q), best, "n {n} spread {spread} q {q:?}");
+                    }
+                }
+            }
+        }
+        grid.rebuild(&[], [0, 0], [3, 3]);
+        assert_eq!(grid.nearest([0.0, 0.0]), Nearest::NONE);
     }
 }
