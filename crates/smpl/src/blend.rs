@@ -1,198 +1,519 @@
 //! The blend-shape matrix products: `v_posed = template + [betas, pose_feature] * blend` for a
 //! batch, and its transpose for the gradient.
 //!
-//! The blend matrix `(NB + 207) x 3V` is by far the largest operand (17 MB for SMPL). At batch
-//! 1 the products are memory-bound matrix-vector products, done here by hand, threaded over column tiles (forward) or rows (gradient), with
-//! the inner loops compiled for AVX-512 or AVX2 when the CPU has them (runtime detection, so
-//! the binary stays portable). Batches of 2 and more go to the `gemm` crate (register-blocked,
-//! cache-tiled, threaded on rayon, runtime-dispatched).
+//! The blend matrix `(NB + 207) x 3V` is by far the largest operand (17 MB for SMPL). Both
+//! products are tiled over its columns (one tile = the coordinates of [`CHUNK`] vertices) and
+//! threaded over tiles, so each part of the matrix is read from memory once per call whatever
+//! the batch. The matrix is stored packed: tile by tile, and inside a tile in column blocks of
+//! [`CB`] columns, each block `k x CB` contiguous, so the kernels stream it sequentially. The
+//! batch-side operands (`v_posed` and its gradient) are tile-major (`[tile][sample][column]`,
+//! each tile row padded to a multiple of [`CB`]) so every task owns one contiguous block.
+//! Register-blocked kernels (4 samples x 64 columns in the forward product, 4 samples x 4 rows
+//! in the gradient product) are compiled for AVX-512 or AVX2+FMA when the CPU has them
+//! (runtime detection: the binary stays portable).
 
 use rayon::prelude::*;
 
-/// From this batch size on, the products run on the `gemm` crate.
-const GEMM_MIN_BATCH: usize = 2;
-/// Column tile of the hand-written (batch 1) forward product, in floats.
-const TILE: usize = 2048;
-/// Rows per task of the hand-written (batch 1) gradient product.
-const ROWS_PER_TASK: usize = 16;
+use crate::workspace::CHUNK;
 
-/// `dst[b] += x[b] * m` for each of the `batch` rows: `x` is `batch x k`, `m` is `k x n`,
-/// `dst` is `batch x n`, all row-major.
-pub(crate) fn forward(batch: usize, k: usize, n: usize, x: &[f32], m: &[f32], dst: &mut [f32]) {
-    debug_assert!(x.len() == batch * k && m.len() == k * n && dst.len() == batch * n);
-    if batch == 0 {
-        return;
-    }
-    if batch >= GEMM_MIN_BATCH {
-        // SAFETY: the three slices hold exactly batch x k, k x n and batch x n f32 values
-        // (checked above in debug builds, guaranteed by the callers), the strides describe
-        // those row-major layouts, and dst does not alias x or m (distinct borrows).
-        unsafe {
-            gemm::gemm(
-                batch,
-                n,
-                k,
-                dst.as_mut_ptr(),
-                1,
-                n as isize,
-                true,
-                x.as_ptr(),
-                1,
-                k as isize,
-                m.as_ptr(),
-                1,
-                n as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::Rayon(rayon::current_num_threads()),
-            );
-        }
-        return;
-    }
-    // A matrix-vector product: one task per column tile, each streaming its k x TILE block.
-    dst.par_chunks_mut(TILE).enumerate().for_each(|(t, row)| axpy_rows(row, x, m, n, t * TILE));
+/// Columns per tile: the three coordinates of [`CHUNK`] vertices.
+pub(crate) const TILE: usize = 3 * CHUNK;
+/// Columns per packed block (and register block of the forward kernel).
+pub(crate) const CB: usize = 64;
+/// Samples per register block.
+const SB: usize = 4;
+/// Lanes per accumulator of the gradient kernel.
+const LANES: usize = 16;
+/// Blend rows per register block of the gradient kernel.
+const PB: usize = 4;
+
+/// Real width of tile `t` of `n` columns.
+pub(crate) fn tile_width(n: usize, t: usize) -> usize {
+    (n - t * TILE).min(TILE)
 }
 
-/// `out[b] = g[b] * m^T`: `g` is `batch x n`, `m` is `k x n`, `out` is `batch x k`.
-pub(crate) fn backward(batch: usize, k: usize, n: usize, g: &[f32], m: &[f32], out: &mut [f32]) {
-    debug_assert!(g.len() == batch * n && m.len() == k * n && out.len() == batch * k);
+/// Padded width of tile `t` (a multiple of [`CB`]).
+fn tile_padded(n: usize, t: usize) -> usize {
+    tile_width(n, t).div_ceil(CB) * CB
+}
+
+/// Number of tiles of `n` columns.
+pub(crate) fn tiles(n: usize) -> usize {
+    n.div_ceil(TILE)
+}
+
+/// Length of a padded `n`-column row (all tiles).
+pub(crate) fn padded(n: usize) -> usize {
+    let t = tiles(n);
+    if t == 0 {
+        0
+    } else {
+        (t - 1) * TILE + tile_padded(n, t - 1)
+    }
+}
+
+/// Packs a row-major `k x n` matrix into the tiled block layout (zero padded).
+pub(crate) fn pack(k: usize, n: usize, m: &[f32]) -> Vec<f32> {
+    let mut out = vec![0.0f32; k * padded(n)];
+    for t in 0..tiles(n) {
+        let (w, base) = (tile_width(n, t), k * t * TILE);
+        for j in 0..w {
+            let (cb, l) = (j / CB, j % CB);
+            for p in 0..k {
+                out[base + cb * k * CB + p * CB + l] = m[p * n + t * TILE + j];
+            }
+        }
+    }
+    out
+}
+
+/// Row `b` of tile `t` in a tile-major, padded `batch x n` array (real width only).
+pub(crate) fn tile_row(a: &[f32], batch: usize, n: usize, t: usize, b: usize) -> &[f32] {
+    let start = batch * t * TILE + b * tile_padded(n, t);
+    &a[start..start + tile_width(n, t)]
+}
+
+/// Forward: tile-major `dst[t][b][j] = template[t TILE + j] + sum_p x[b][p] m[p][t TILE + j]`.
+///
+/// `x` is `batch x k`, `packed` the [`pack`]ed `k x n` matrix, `dst` has `batch * padded(n)`
+/// values.
+pub(crate) fn forward(
+    batch: usize,
+    k: usize,
+    n: usize,
+    x: &[f32],
+    packed: &[f32],
+    template: &[f32],
+    dst: &mut [f32],
+) {
+    debug_assert!(x.len() == batch * k && packed.len() == k * padded(n));
+    debug_assert!(dst.len() == batch * padded(n));
     if batch == 0 {
         return;
     }
-    if batch >= GEMM_MIN_BATCH {
-        // SAFETY: as in `forward`; the rhs is m read transposed (depth stride 1 along a row of
-        // m, column stride n between rows of m), which stays inside m.
-        unsafe {
-            gemm::gemm(
-                batch,
-                k,
-                n,
-                out.as_mut_ptr(),
-                1,
-                k as isize,
-                false,
-                g.as_ptr(),
-                1,
-                n as isize,
-                m.as_ptr(),
-                n as isize,
-                1,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::Rayon(rayon::current_num_threads()),
-            );
+    dst.par_chunks_mut(batch * TILE).enumerate().for_each(|(t, block)| {
+        let (w, wp) = (tile_width(n, t), tile_padded(n, t));
+        for row in block.chunks_exact_mut(wp) {
+            row[..w].copy_from_slice(&template[t * TILE..t * TILE + w]);
+            row[w..].fill(0.0);
         }
+        let mt = &packed[k * t * TILE..k * (t * TILE + wp)];
+        forward_tile(batch, k, x, mt, wp, block);
+    });
+}
+
+/// Gradient: `out[b][p] = sum_j g[b][j] m[p][j]`, with `g` tile-major and padded like the
+/// forward output (padding zero), `out` `batch x k`. `partial` is scratch of
+/// `tiles(n) x batch x k`.
+pub(crate) fn backward(
+    batch: usize,
+    k: usize,
+    n: usize,
+    g: &[f32],
+    packed: &[f32],
+    partial: &mut [f32],
+    out: &mut [f32],
+) {
+    debug_assert!(g.len() == batch * padded(n) && packed.len() == k * padded(n));
+    debug_assert!(partial.len() == tiles(n) * batch * k && out.len() == batch * k);
+    if batch == 0 {
         return;
     }
-    // A matrix-vector product with m^T: one dot product per row of m, rows split over tasks.
-    out.par_chunks_mut(ROWS_PER_TASK).enumerate().for_each(|(t, o)| {
-        for (i, oi) in o.iter_mut().enumerate() {
-            let p = t * ROWS_PER_TASK + i;
-            *oi = dot(&m[p * n..(p + 1) * n], g);
+    partial.par_chunks_mut(batch * k).enumerate().for_each(|(t, part)| {
+        let wp = tile_padded(n, t);
+        let gt = &g[batch * t * TILE..batch * (t * TILE + wp)];
+        let mt = &packed[k * t * TILE..k * (t * TILE + wp)];
+        backward_tile(batch, k, gt, mt, wp, part);
+    });
+    out.par_chunks_mut(k).enumerate().for_each(|(b, o)| {
+        o.fill(0.0);
+        for part in partial.chunks_exact(batch * k) {
+            for (oi, &pi) in o.iter_mut().zip(&part[b * k..(b + 1) * k]) {
+                *oi += pi;
+            }
         }
     });
 }
 
-/// `row[j] += sum_p x[p] * m[p * ld + c0 + j]`.
-fn axpy_rows(row: &mut [f32], x: &[f32], m: &[f32], ld: usize, c0: usize) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F (checked just above).
-            return unsafe { axpy_rows_avx512(row, x, m, ld, c0) };
+/// Runs `$generic::<FMA>(args)` compiled for the best instruction set the CPU has.
+macro_rules! dispatch {
+    ($avx512:ident, $avx2:ident, $generic:ident, ($($arg:expr),*)) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU supports the features the function is compiled for.
+                return unsafe { $avx512($($arg),*) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: as above.
+                return unsafe { $avx2($($arg),*) };
+            }
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { axpy_rows_avx2(row, x, m, ld, c0) };
+        $generic::<false>($($arg),*)
+    }};
+}
+pub(crate) use dispatch;
+
+/// `a * b + c`, fused when the caller is compiled with FMA.
+#[inline(always)]
+pub(crate) fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+fn forward_tile(batch: usize, k: usize, x: &[f32], mt: &[f32], wp: usize, block: &mut [f32]) {
+    dispatch!(
+        forward_tile_avx512,
+        forward_tile_avx2,
+        forward_tile_generic,
+        (batch, k, x, mt, wp, block)
+    )
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+fn forward_tile_avx512(
+    batch: usize,
+    k: usize,
+    x: &[f32],
+    mt: &[f32],
+    wp: usize,
+    block: &mut [f32],
+) {
+    for (cb, mb) in mt.chunks_exact(k * CB).enumerate() {
+        let mut s = 0;
+        while s + SB <= batch {
+            avx512::fwd_block::<SB>(k, x, mb, wp, block, s, cb * CB);
+            s += SB;
+        }
+        while s < batch {
+            avx512::fwd_block::<1>(k, x, mb, wp, block, s, cb * CB);
+            s += 1;
         }
     }
-    axpy_rows_generic(row, x, m, ld, c0);
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn axpy_rows_avx512(row: &mut [f32], x: &[f32], m: &[f32], ld: usize, c0: usize) {
-    axpy_rows_generic(row, x, m, ld, c0);
+#[target_feature(enable = "avx2,fma")]
+fn forward_tile_avx2(batch: usize, k: usize, x: &[f32], mt: &[f32], wp: usize, block: &mut [f32]) {
+    forward_tile_generic::<true>(batch, k, x, mt, wp, block);
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn axpy_rows_avx2(row: &mut [f32], x: &[f32], m: &[f32], ld: usize, c0: usize) {
-    axpy_rows_generic(row, x, m, ld, c0);
-}
-
+/// One tile of the forward product; `block` is `batch x wp`, `mt` the tile's packed blocks.
 #[inline(always)]
-fn axpy_rows_generic(row: &mut [f32], x: &[f32], m: &[f32], ld: usize, c0: usize) {
-    let w = row.len();
-    let k = x.len();
-    let seg = |p: usize| &m[p * ld + c0..p * ld + c0 + w];
-    let mut p = 0;
-    while p + 4 <= k {
-        let (x0, x1, x2, x3) = (x[p], x[p + 1], x[p + 2], x[p + 3]);
-        let (m0, m1, m2, m3) = (seg(p), seg(p + 1), seg(p + 2), seg(p + 3));
-        for j in 0..w {
-            row[j] += x0 * m0[j] + x1 * m1[j] + x2 * m2[j] + x3 * m3[j];
+fn forward_tile_generic<const FMA: bool>(
+    batch: usize,
+    k: usize,
+    x: &[f32],
+    mt: &[f32],
+    wp: usize,
+    block: &mut [f32],
+) {
+    for (cb, mb) in mt.chunks_exact(k * CB).enumerate() {
+        let mut s = 0;
+        while s + SB <= batch {
+            fwd_block::<FMA, SB>(k, x, mb, wp, block, s, cb * CB);
+            s += SB;
         }
-        p += 4;
+        while s < batch {
+            fwd_block::<FMA, 1>(k, x, mb, wp, block, s, cb * CB);
+            s += 1;
+        }
+    }
+}
+
+/// `S` samples from `s`, [`CB`] columns from `j`: accumulate over the `k` rows in registers.
+#[inline(always)]
+fn fwd_block<const FMA: bool, const S: usize>(
+    k: usize,
+    x: &[f32],
+    mb: &[f32],
+    wp: usize,
+    block: &mut [f32],
+    s: usize,
+    j: usize,
+) {
+    let mut acc = [[0.0f32; CB]; S];
+    for (q, a) in acc.iter_mut().enumerate() {
+        a.copy_from_slice(&block[(s + q) * wp + j..(s + q) * wp + j + CB]);
+    }
+    let xs: [&[f32]; S] = std::array::from_fn(|q| &x[(s + q) * k..(s + q + 1) * k]);
+    for (p, mv) in mb.chunks_exact(CB).enumerate() {
+        for (q, a) in acc.iter_mut().enumerate() {
+            let xq = xs[q][p];
+            for l in 0..CB {
+                a[l] = madd::<FMA>(xq, mv[l], a[l]);
+            }
+        }
+    }
+    for (q, a) in acc.iter().enumerate() {
+        block[(s + q) * wp + j..(s + q) * wp + j + CB].copy_from_slice(a);
+    }
+}
+
+fn backward_tile(batch: usize, k: usize, g: &[f32], mt: &[f32], wp: usize, part: &mut [f32]) {
+    dispatch!(
+        backward_tile_avx512,
+        backward_tile_avx2,
+        backward_tile_generic,
+        (batch, k, g, mt, wp, part)
+    )
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+fn backward_tile_avx512(
+    batch: usize,
+    k: usize,
+    g: &[f32],
+    mt: &[f32],
+    wp: usize,
+    part: &mut [f32],
+) {
+    let mut p = 0;
+    while p + PB <= k {
+        let mut s = 0;
+        while s + SB <= batch {
+            avx512::bwd_block::<SB, PB>(k, g, mt, wp, part, s, p);
+            s += SB;
+        }
+        while s < batch {
+            avx512::bwd_block::<1, PB>(k, g, mt, wp, part, s, p);
+            s += 1;
+        }
+        p += PB;
     }
     while p < k {
-        let (xp, mp) = (x[p], seg(p));
-        for j in 0..w {
-            row[j] += xp * mp[j];
+        for s in 0..batch {
+            avx512::bwd_block::<1, 1>(k, g, mt, wp, part, s, p);
         }
         p += 1;
     }
 }
 
-/// Dot product of two equal-length slices.
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports AVX-512F (checked just above).
-            return unsafe { dot_avx512(a, b) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { dot_avx2(a, b) };
-        }
-    }
-    dot_generic(a, b)
-}
-
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn dot_avx512(a: &[f32], b: &[f32]) -> f32 {
-    dot_generic(a, b)
+#[target_feature(enable = "avx2,fma")]
+fn backward_tile_avx2(batch: usize, k: usize, g: &[f32], mt: &[f32], wp: usize, part: &mut [f32]) {
+    backward_tile_generic::<true>(batch, k, g, mt, wp, part);
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
-    dot_generic(a, b)
-}
-
+/// One tile of the gradient product: `part[b][p] = sum_{j < wp} g[b wp + j] m[p][j]`.
 #[inline(always)]
-fn dot_generic(a: &[f32], b: &[f32]) -> f32 {
-    const L: usize = 64;
-    let mut acc = [0.0f32; L];
-    let ca = a.chunks_exact(L);
-    let cb = b.chunks_exact(L);
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for i in 0..L {
-            acc[i] += x[i] * y[i];
+fn backward_tile_generic<const FMA: bool>(
+    batch: usize,
+    k: usize,
+    g: &[f32],
+    mt: &[f32],
+    wp: usize,
+    part: &mut [f32],
+) {
+    let mut p = 0;
+    while p + PB <= k {
+        let mut s = 0;
+        while s + SB <= batch {
+            bwd_block::<FMA, SB, PB>(k, g, mt, wp, part, s, p);
+            s += SB;
+        }
+        while s < batch {
+            bwd_block::<FMA, 1, PB>(k, g, mt, wp, part, s, p);
+            s += 1;
+        }
+        p += PB;
+    }
+    while p < k {
+        for s in 0..batch {
+            bwd_block::<FMA, 1, 1>(k, g, mt, wp, part, s, p);
+        }
+        p += 1;
+    }
+}
+
+/// `S` samples from `s` times `P` blend rows from `p`, over the tile's `wp` columns.
+#[inline(always)]
+fn bwd_block<const FMA: bool, const S: usize, const P: usize>(
+    k: usize,
+    g: &[f32],
+    mt: &[f32],
+    wp: usize,
+    part: &mut [f32],
+    s: usize,
+    p: usize,
+) {
+    let mut acc = [[[0.0f32; LANES]; P]; S];
+    for (cb, mb) in mt.chunks_exact(k * CB).enumerate() {
+        let rows = &mb[p * CB..(p + P) * CB];
+        for h in 0..CB / LANES {
+            let j = cb * CB + h * LANES;
+            for (q, aq) in acc.iter_mut().enumerate() {
+                let gv = &g[(s + q) * wp + j..(s + q) * wp + j + LANES];
+                for (r, ar) in aq.iter_mut().enumerate() {
+                    let mv = &rows[r * CB + h * LANES..r * CB + (h + 1) * LANES];
+                    for l in 0..LANES {
+                        ar[l] = madd::<FMA>(gv[l], mv[l], ar[l]);
+                    }
+                }
+            }
         }
     }
-    let mut tail = 0.0f32;
-    for (x, y) in ra.iter().zip(rb) {
-        tail += x * y;
+    for (q, aq) in acc.iter().enumerate() {
+        for (r, ar) in aq.iter().enumerate() {
+            part[(s + q) * k + p + r] = ar.iter().sum();
+        }
     }
-    acc.iter().sum::<f32>() + tail
+}
+
+/// Explicit AVX-512 register blocks (autovectorisation of the generic blocks is not reliable
+/// enough for these two hot loops). Every access goes through a bounds-checked slice; only
+/// the loads and stores themselves are `unsafe`.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{CB, LANES};
+    use std::arch::x86_64::{
+        __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_reduce_add_ps, _mm512_set1_ps,
+        _mm512_setzero_ps, _mm512_storeu_ps,
+    };
+
+    /// Loads 16 floats from the start of `a` (bounds-checked).
+    #[inline(always)]
+    fn load(a: &[f32]) -> __m512 {
+        let a = &a[..LANES];
+        // SAFETY: `a` holds 16 floats; callers are compiled with AVX-512F.
+        unsafe { _mm512_loadu_ps(a.as_ptr()) }
+    }
+
+    #[inline(always)]
+    fn store(a: &mut [f32], v: __m512) {
+        let a = &mut a[..LANES];
+        // SAFETY: as in `load`.
+        unsafe { _mm512_storeu_ps(a.as_mut_ptr(), v) }
+    }
+
+    /// Forward block: samples `s .. s + S`, columns `j .. j + 64` of the tile.
+    #[inline]
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) fn fwd_block<const S: usize>(
+        k: usize,
+        x: &[f32],
+        mb: &[f32],
+        wp: usize,
+        block: &mut [f32],
+        s: usize,
+        j: usize,
+    ) {
+        let mut acc = [[_mm512_setzero_ps(); 4]; S];
+        for (q, a) in acc.iter_mut().enumerate() {
+            for (i, ai) in a.iter_mut().enumerate() {
+                *ai = load(&block[(s + q) * wp + j + LANES * i..]);
+            }
+        }
+        let xs = &x[s * k..(s + S) * k];
+        for (p, row) in mb.chunks_exact(CB).enumerate().take(k) {
+            let m = [load(row), load(&row[16..]), load(&row[32..]), load(&row[48..])];
+            for (q, a) in acc.iter_mut().enumerate() {
+                let xq = _mm512_set1_ps(xs[q * k + p]);
+                for i in 0..4 {
+                    a[i] = _mm512_fmadd_ps(xq, m[i], a[i]);
+                }
+            }
+        }
+        for (q, a) in acc.iter().enumerate() {
+            for (i, &ai) in a.iter().enumerate() {
+                store(&mut block[(s + q) * wp + j + LANES * i..], ai);
+            }
+        }
+    }
+
+    /// Gradient block: samples `s .. s + S` times blend rows `p .. p + P` over the tile.
+    #[inline]
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) fn bwd_block<const S: usize, const P: usize>(
+        k: usize,
+        g: &[f32],
+        mt: &[f32],
+        wp: usize,
+        part: &mut [f32],
+        s: usize,
+        p: usize,
+    ) {
+        let mut acc = [[_mm512_setzero_ps(); P]; S];
+        for (cb, mb) in mt.chunks_exact(k * CB).enumerate() {
+            let rows = &mb[p * CB..(p + P) * CB];
+            for h in 0..CB / LANES {
+                let m: [__m512; P] = std::array::from_fn(|r| load(&rows[r * CB + h * LANES..]));
+                let j = cb * CB + h * LANES;
+                for (q, aq) in acc.iter_mut().enumerate() {
+                    let gv = load(&g[(s + q) * wp + j..]);
+                    for r in 0..P {
+                        aq[r] = _mm512_fmadd_ps(gv, m[r], aq[r]);
+                    }
+                }
+            }
+        }
+        for (q, aq) in acc.iter().enumerate() {
+            for (r, &ar) in aq.iter().enumerate() {
+                part[(s + q) * k + p + r] = _mm512_reduce_add_ps(ar);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn packed_products_match_naive() {
+        let (k, n) = (13, 2 * TILE + 70);
+        let m: Vec<f32> = (0..k * n).map(|i| ((i * 7919) % 101) as f32 / 50.0 - 1.0).collect();
+        let packed = pack(k, n, &m);
+        let template: Vec<f32> = (0..n).map(|i| i as f32 * 1e-3).collect();
+        for batch in [1, 3, 6] {
+            let x: Vec<f32> = (0..batch * k).map(|i| ((i * 31) % 17) as f32 / 8.0 - 1.0).collect();
+            let mut dst = vec![0.0; batch * padded(n)];
+            forward(batch, k, n, &x, &packed, &template, &mut dst);
+            for b in 0..batch {
+                for t in 0..tiles(n) {
+                    let row = tile_row(&dst, batch, n, t, b);
+                    for (j, &got) in row.iter().enumerate() {
+                        let c = t * TILE + j;
+                        let want: f32 =
+                            template[c] + (0..k).map(|p| x[b * k + p] * m[p * n + c]).sum::<f32>();
+                        assert!((got - want).abs() < 1e-4, "b {b} col {c}: {got} vs {want}");
+                    }
+                }
+            }
+            // gradient: use dst as g, with zero padding
+            let mut g = vec![0.0; batch * padded(n)];
+            for b in 0..batch {
+                for t in 0..tiles(n) {
+                    let start = batch * t * TILE + b * tile_padded(n, t);
+                    for j in 0..tile_width(n, t) {
+                        g[start + j] = ((b * 13 + t * 7 + j) % 11) as f32 - 5.0;
+                    }
+                }
+            }
+            let mut partial = vec![0.0; tiles(n) * batch * k];
+            let mut out = vec![0.0; batch * k];
+            backward(batch, k, n, &g, &packed, &mut partial, &mut out);
+            for b in 0..batch {
+                for p in 0..k {
+                    let mut want = 0.0f64;
+                    for t in 0..tiles(n) {
+                        for (j, &gv) in tile_row(&g, batch, n, t, b).iter().enumerate() {
+                            want += f64::from(gv) * f64::from(m[p * n + t * TILE + j]);
+                        }
+                    }
+                    let got = f64::from(out[b * k + p]);
+                    assert!((got - want).abs() < 1e-3, "b {b} row {p}: {got} vs {want}");
+                }
+            }
+        }
+    }
 }

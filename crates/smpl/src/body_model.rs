@@ -70,11 +70,9 @@ pub struct BodyModel {
     pub(crate) id: u64,
     pub(crate) nv: usize,
     pub(crate) nb: usize,
-    /// `(NB + 207) x 3V` row-major: row `l < NB` is shape direction `l`, row `NB + p` is pose
-    /// blend shape `p`; column `3v + c`.
+    /// `(NB + 207) x 3V`: row `l < NB` is shape direction `l`, row `NB + p` is pose blend
+    /// shape `p`; column `3v + c`. Stored packed in column tiles (see `blend::pack`).
     pub(crate) blend: Vec<f32>,
-    /// `3V`: the template, row-major.
-    pub(crate) template: Vec<f32>,
     /// Rest joints of the template, `24 x 3` (f64: regressed once in double precision).
     pub(crate) j_template: [f64; 3 * NUM_JOINTS],
     /// Rest-joint shape directions, `72 x NB` row-major: `J = j_template + j_shapedirs * betas`.
@@ -107,6 +105,7 @@ impl BodyModel {
             let (col, row) = (i / NUM_POSE_BLEND, i % NUM_POSE_BLEND);
             blend[(nb + row) * n3 + col] = p;
         }
+        let blend = crate::blend::pack(nx, n3, &blend);
 
         let mut j_template = [0.0f64; 3 * NUM_JOINTS];
         let mut j_shapedirs = vec![0.0f64; 3 * NUM_JOINTS * nb];
@@ -150,14 +149,12 @@ impl BodyModel {
             *p = data.parents[k] as usize;
         }
 
-        let template = data.v_template.clone();
         Ok(Self {
             data,
             id: NEXT_MODEL_ID.fetch_add(1, Ordering::Relaxed),
             nv,
             nb,
             blend,
-            template,
             j_template,
             j_shapedirs,
             skin,

@@ -3,7 +3,7 @@
 use mocap_types::NUM_JOINTS;
 use rayon::prelude::*;
 
-use crate::blend;
+use crate::blend::{self, dispatch};
 use crate::body_model::{BodyModel, SparseWeights};
 use crate::error::{Result, SmplError};
 use crate::model::NUM_POSE_BLEND;
@@ -78,7 +78,9 @@ pub(crate) fn check_values(
             ),
         });
     }
-    if let Some(i) = values.iter().position(|x| !x.is_finite()) {
+    // A branch-free scan first (vectorises); locate the culprit only on failure.
+    let bad = values.chunks(4096).any(|c| c.iter().fold(false, |acc, x| acc | !x.is_finite()));
+    if let Some(i) = values.iter().position(|x| bad && !x.is_finite()) {
         return Err(SmplError::BadInput {
             argument,
             message: format!(
@@ -138,23 +140,20 @@ impl BodyModel {
             },
         );
 
-        // 2. v_posed = template + [betas, pose_feature] * [shapedirs; posedirs].
-        for row in ws.v_posed.chunks_exact_mut(n3) {
-            row.copy_from_slice(&self.template);
-        }
-        blend::forward(b, nx, n3, &ws.x, &self.blend, &mut ws.v_posed);
+        // 2. v_posed = template + [betas, pose_feature] * [shapedirs; posedirs] (tile-major).
+        blend::forward(b, nx, n3, &ws.x, &self.blend, &self.data().v_template, &mut ws.v_posed);
 
         // 3. Linear blend skinning, threaded over samples and vertex chunks.
         let skin = &self.skin;
-        ws.vertices
-            .par_chunks_mut(n3)
-            .zip(ws.v_posed.par_chunks(n3))
-            .zip(ws.samples.par_iter())
-            .for_each(|((verts, vp), s)| {
-                verts.par_chunks_mut(3 * CHUNK).zip(vp.par_chunks(3 * CHUNK)).enumerate().for_each(
-                    |(c, (out, vp))| skin_chunk(skin, &s.a, s.transl, c * CHUNK, vp, out),
-                );
-            });
+        let v_posed = &ws.v_posed;
+        ws.vertices.par_chunks_mut(n3).zip(ws.samples.par_iter()).enumerate().for_each(
+            |(i, (verts, s))| {
+                verts.par_chunks_mut(3 * CHUNK).enumerate().for_each(|(c, out)| {
+                    let vp = blend::tile_row(v_posed, b, n3, c, i);
+                    skin_chunk(skin, &s.a, s.transl, c * CHUNK, vp, out);
+                });
+            },
+        );
 
         // 4. Joints: the 24 posed joints, then the extra keypoints, all with transl.
         let nj = self.num_output_joints();
@@ -234,18 +233,19 @@ impl BodyModel {
     }
 }
 
-/// The blended skinning transform of vertex `v`: `sum_k w[v, k] A_k` (3 x 4 row-major).
+/// The blended skinning transform of vertex `v`: `sum_k w[v, k] A_k` (3 x 4 row-major, padded
+/// to 16 lanes).
 #[inline(always)]
 pub(crate) fn blended_transform(
     skin: &SparseWeights,
-    a: &[[f32; 12]; NUM_JOINTS],
+    a: &[[f32; 16]; NUM_JOINTS],
     v: usize,
-) -> [f32; 12] {
+) -> [f32; 16] {
     let (e0, e1) = (skin.offsets[v] as usize, skin.offsets[v + 1] as usize);
-    let mut m = [0.0f32; 12];
+    let mut m = [0.0f32; 16];
     for (&k, &w) in skin.joints[e0..e1].iter().zip(&skin.weights[e0..e1]) {
         let ak = &a[k as usize];
-        for q in 0..12 {
+        for q in 0..16 {
             m[q] += w * ak[q];
         }
     }
@@ -255,7 +255,50 @@ pub(crate) fn blended_transform(
 /// Skins the vertices `v0 .. v0 + vp.len() / 3` and adds the translation.
 fn skin_chunk(
     skin: &SparseWeights,
-    a: &[[f32; 12]; NUM_JOINTS],
+    a: &[[f32; 16]; NUM_JOINTS],
+    transl: [f32; 3],
+    v0: usize,
+    vp: &[f32],
+    out: &mut [f32],
+) {
+    dispatch!(
+        skin_chunk_avx512,
+        skin_chunk_avx2,
+        skin_chunk_generic,
+        (skin, a, transl, v0, vp, out)
+    )
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+fn skin_chunk_avx512(
+    skin: &SparseWeights,
+    a: &[[f32; 16]; NUM_JOINTS],
+    transl: [f32; 3],
+    v0: usize,
+    vp: &[f32],
+    out: &mut [f32],
+) {
+    skin_chunk_generic::<true>(skin, a, transl, v0, vp, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn skin_chunk_avx2(
+    skin: &SparseWeights,
+    a: &[[f32; 16]; NUM_JOINTS],
+    transl: [f32; 3],
+    v0: usize,
+    vp: &[f32],
+    out: &mut [f32],
+) {
+    skin_chunk_generic::<true>(skin, a, transl, v0, vp, out);
+}
+
+#[inline(always)]
+fn skin_chunk_generic<const FMA: bool>(
+    skin: &SparseWeights,
+    a: &[[f32; 16]; NUM_JOINTS],
     transl: [f32; 3],
     v0: usize,
     vp: &[f32],

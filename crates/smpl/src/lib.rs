@@ -20,10 +20,10 @@ mod vjp;
 mod workspace;
 
 pub use body_model::{BodyModel, EXTRA_KEYPOINT_NAMES, SMPLH_EXTRA_VERTEX_IDS};
+pub use error::{Result, SmplError};
 pub use forward::{ForwardInput, Output, Pose};
+pub use io::{LoadOptions, DEFAULT_NUM_BETAS};
+pub use mocap_types::{NUM_JOINTS, SMPL_JOINT_NAMES, SMPL_PARENTS};
+pub use model::{ModelData, NUM_POSE_BLEND};
 pub use vjp::Gradients;
 pub use workspace::Workspace;
-pub use error::{Result, SmplError};
-pub use io::{LoadOptions, DEFAULT_NUM_BETAS};
-pub use model::{ModelData, NUM_POSE_BLEND};
-pub use mocap_types::{NUM_JOINTS, SMPL_JOINT_NAMES, SMPL_PARENTS};

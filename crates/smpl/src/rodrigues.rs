@@ -101,8 +101,8 @@ mod tests {
     fn fd_check(r: [f64; 3], g: [f64; 9]) {
         let an = rodrigues_vjp(r, &g);
         let loss = |r: [f64; 3]| rodrigues(r).iter().zip(&g).map(|(x, y)| x * y).sum::<f64>();
-        let scale = r.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-        let h = if scale < 1e-5 { 1e-11 } else { 1e-6 };
+        // smooth in r everywhere (theta enters via sin(theta)/theta and (1-cos)/theta^2)
+        let h = 1e-6;
         for i in 0..3 {
             let (mut rp, mut rm) = (r, r);
             rp[i] += h;

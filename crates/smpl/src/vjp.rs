@@ -3,7 +3,7 @@
 use mocap_types::NUM_JOINTS;
 use rayon::prelude::*;
 
-use crate::blend;
+use crate::blend::{self, dispatch, madd};
 use crate::body_model::{BodyModel, SparseWeights};
 use crate::error::{Result, SmplError};
 use crate::forward::{blended_transform, check_values};
@@ -85,31 +85,33 @@ impl BodyModel {
             }
         };
 
-        // 1. Skinning backward: d v_posed, and per-chunk partial d A_k and d transl.
+        // 1. Skinning backward: d v_posed (tile-major) and per-chunk partial d A_k, d transl.
         let chunks = self.nv.div_ceil(CHUNK);
-        fit(&mut ws.g_v_posed, b * n3);
-        fit(&mut ws.partial, b * chunks * PARTIAL);
+        fit(&mut ws.g_v_posed, b * blend::padded(n3));
+        fit(&mut ws.partial, chunks * b * PARTIAL);
         let skin = &self.skin;
+        let (v_posed, samples) = (&ws.v_posed, &ws.samples);
         ws.g_v_posed
-            .par_chunks_mut(n3)
-            .zip(ws.partial.par_chunks_mut(chunks * PARTIAL))
-            .zip(g_vertices.par_chunks(n3))
-            .zip(ws.v_posed.par_chunks(n3))
-            .zip(ws.samples.par_iter())
-            .for_each(|((((gvp, part), gv), vp), s)| {
-                gvp.par_chunks_mut(3 * CHUNK)
-                    .zip(part.par_chunks_mut(PARTIAL))
-                    .zip(gv.par_chunks(3 * CHUNK))
-                    .zip(vp.par_chunks(3 * CHUNK))
-                    .enumerate()
-                    .for_each(|(c, (((gvp, part), gv), vp))| {
-                        skin_chunk_vjp(skin, &s.a, c * CHUNK, vp, gv, gvp, part)
-                    });
+            .par_chunks_mut(b * blend::TILE)
+            .zip(ws.partial.par_chunks_mut(b * PARTIAL))
+            .enumerate()
+            .for_each(|(c, (gvp, part))| {
+                let (wp, w) = (gvp.len() / b, blend::tile_width(n3, c));
+                for (i, (gvp, part)) in
+                    gvp.chunks_exact_mut(wp).zip(part.chunks_exact_mut(PARTIAL)).enumerate()
+                {
+                    let (gvp, pad) = gvp.split_at_mut(w);
+                    pad.fill(0.0);
+                    let vp = blend::tile_row(v_posed, b, n3, c, i);
+                    let gv = &g_vertices[i * n3 + c * 3 * CHUNK..i * n3 + c * 3 * CHUNK + w];
+                    skin_chunk_vjp(skin, &samples[i].a, c * CHUNK, vp, gv, gvp, part);
+                }
             });
 
         // 2. d [betas, pose_feature] = d v_posed * [shapedirs; posedirs]^T.
         fit(&mut ws.g_x, b * nx);
-        blend::backward(b, nx, n3, &ws.g_v_posed, &self.blend, &mut ws.g_x);
+        fit(&mut ws.blend_partial, chunks * b * nx);
+        blend::backward(b, nx, n3, &ws.g_v_posed, &self.blend, &mut ws.blend_partial, &mut ws.g_x);
 
         // 3. Per sample: kinematic chain and Rodrigues backward, joint regression.
         fit(&mut ws.g_betas, b * nb);
@@ -124,7 +126,8 @@ impl BodyModel {
             .enumerate()
             .for_each(|(i, (((s, gb), gp), gt))| {
                 let gj = grad_joints.map(|g| &g[i * 3 * nj..(i * nj + NUM_JOINTS) * 3]);
-                let part = &partial[i * chunks * PARTIAL..(i + 1) * chunks * PARTIAL];
+                let part =
+                    partial.chunks_exact(b * PARTIAL).map(|p| &p[i * PARTIAL..(i + 1) * PARTIAL]);
                 self.sample_vjp(s, part, &g_x[i * nx..(i + 1) * nx], gj, gb, gp, gt);
             });
 
@@ -133,10 +136,10 @@ impl BodyModel {
 
     /// Gradient of one sample through the chain, Rodrigues and the joint regression.
     #[allow(clippy::too_many_arguments)]
-    fn sample_vjp(
+    fn sample_vjp<'p>(
         &self,
         s: &Sample,
-        partial: &[f32],
+        partial: impl Iterator<Item = &'p [f32]>,
         g_x: &[f32],
         g_joints: Option<&[f32]>,
         g_betas: &mut [f32],
@@ -146,7 +149,7 @@ impl BodyModel {
         // Sum the per-chunk partials in f64.
         let mut g_a = [[0.0f64; 12]; NUM_JOINTS];
         let mut gt = [0.0f64; 3];
-        for part in partial.chunks_exact(PARTIAL) {
+        for part in partial {
             for k in 0..NUM_JOINTS {
                 for q in 0..12 {
                     g_a[k][q] += f64::from(part[12 * k + q]);
@@ -240,18 +243,58 @@ impl BodyModel {
 /// d A_k (24 x 12) and d transl (3) into `partial`.
 fn skin_chunk_vjp(
     skin: &SparseWeights,
-    a: &[[f32; 12]; NUM_JOINTS],
+    a: &[[f32; 16]; NUM_JOINTS],
     v0: usize,
     vp: &[f32],
     gv: &[f32],
     gvp: &mut [f32],
     partial: &mut [f32],
 ) {
-    let mut g_a = [[0.0f32; 12]; NUM_JOINTS];
+    dispatch!(skin_vjp_avx512, skin_vjp_avx2, skin_vjp_generic, (skin, a, v0, vp, gv, gvp, partial))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+fn skin_vjp_avx512(
+    skin: &SparseWeights,
+    a: &[[f32; 16]; NUM_JOINTS],
+    v0: usize,
+    vp: &[f32],
+    gv: &[f32],
+    gvp: &mut [f32],
+    partial: &mut [f32],
+) {
+    skin_vjp_generic::<true>(skin, a, v0, vp, gv, gvp, partial);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn skin_vjp_avx2(
+    skin: &SparseWeights,
+    a: &[[f32; 16]; NUM_JOINTS],
+    v0: usize,
+    vp: &[f32],
+    gv: &[f32],
+    gvp: &mut [f32],
+    partial: &mut [f32],
+) {
+    skin_vjp_generic::<true>(skin, a, v0, vp, gv, gvp, partial);
+}
+
+#[inline(always)]
+fn skin_vjp_generic<const FMA: bool>(
+    skin: &SparseWeights,
+    a: &[[f32; 16]; NUM_JOINTS],
+    v0: usize,
+    vp: &[f32],
+    gv: &[f32],
+    gvp: &mut [f32],
+    partial: &mut [f32],
+) {
+    let mut g_a = [[0.0f32; 16]; NUM_JOINTS];
     let mut gt = [0.0f32; 3];
-    for (i, ((p, g), o)) in
-        vp.chunks_exact(3).zip(gv.chunks_exact(3)).zip(gvp.chunks_exact_mut(3)).enumerate()
-    {
+    let rows = vp.chunks_exact(3).zip(gv.chunks_exact(3)).zip(gvp.chunks_exact_mut(3));
+    for (i, ((p, g), o)) in rows.enumerate() {
         let v = v0 + i;
         let m = blended_transform(skin, a, v);
         for c in 0..3 {
@@ -272,17 +315,21 @@ fn skin_chunk_vjp(
             g[2] * p[1],
             g[2] * p[2],
             g[2],
+            0.0,
+            0.0,
+            0.0,
+            0.0,
         ];
         let (e0, e1) = (skin.offsets[v] as usize, skin.offsets[v + 1] as usize);
         for (&k, &w) in skin.joints[e0..e1].iter().zip(&skin.weights[e0..e1]) {
             let gk = &mut g_a[k as usize];
-            for q in 0..12 {
-                gk[q] += w * outer[q];
+            for q in 0..16 {
+                gk[q] = madd::<FMA>(w, outer[q], gk[q]);
             }
         }
     }
     for k in 0..NUM_JOINTS {
-        partial[12 * k..12 * k + 12].copy_from_slice(&g_a[k]);
+        partial[12 * k..12 * k + 12].copy_from_slice(&g_a[k][..12]);
     }
     partial[12 * NUM_JOINTS..PARTIAL].copy_from_slice(&gt);
 }

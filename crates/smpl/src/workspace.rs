@@ -23,8 +23,9 @@ pub(crate) struct Sample {
     pub(crate) rot_global: [[f64; 9]; NUM_JOINTS],
     /// Global translations `G_k[:3, 3]` (the posed joints before `transl`).
     pub(crate) t_global: [[f64; 3]; NUM_JOINTS],
-    /// Skinning transforms `A_k` (3 x 4 row-major, rest joint subtracted).
-    pub(crate) a: [[f32; 12]; NUM_JOINTS],
+    /// Skinning transforms `A_k` (3 x 4 row-major, rest joint subtracted; 4 zeros of padding
+    /// so one transform is one 16-lane vector).
+    pub(crate) a: [[f32; 16]; NUM_JOINTS],
     /// The translation added last.
     pub(crate) transl: [f32; 3],
 }
@@ -37,7 +38,7 @@ impl Default for Sample {
             rot: [[0.0; 9]; NUM_JOINTS],
             rot_global: [[0.0; 9]; NUM_JOINTS],
             t_global: [[0.0; 3]; NUM_JOINTS],
-            a: [[0.0; 12]; NUM_JOINTS],
+            a: [[0.0; 16]; NUM_JOINTS],
             transl: [0.0; 3],
         }
     }
@@ -59,6 +60,7 @@ pub struct Workspace {
     pub(crate) samples: Vec<Sample>,
     /// `B x (NB + 207)`: betas then pose feature, the left operand of the blend product.
     pub(crate) x: Vec<f32>,
+    /// `v_posed`, tile-major (see `blend`).
     pub(crate) v_posed: Vec<f32>,
     pub(crate) vertices: Vec<f32>,
     pub(crate) joints: Vec<f32>,
@@ -67,6 +69,8 @@ pub struct Workspace {
     pub(crate) g_v_posed: Vec<f32>,
     pub(crate) g_x: Vec<f32>,
     pub(crate) partial: Vec<f32>,
+    /// Per-tile partial products of the gradient's blend product.
+    pub(crate) blend_partial: Vec<f32>,
     pub(crate) g_betas: Vec<f32>,
     pub(crate) g_pose: Vec<f32>,
     pub(crate) g_transl: Vec<f32>,
@@ -92,7 +96,7 @@ impl Workspace {
         self.num_out_joints = model.num_output_joints();
         self.samples.resize(batch, Sample::default());
         fit(&mut self.x, batch * (model.nb + NUM_POSE_BLEND));
-        fit(&mut self.v_posed, batch * n3);
+        fit(&mut self.v_posed, batch * crate::blend::padded(n3));
         fit(&mut self.vertices, batch * n3);
         fit(&mut self.joints, batch * 3 * self.num_out_joints);
     }
