@@ -93,7 +93,9 @@ pub(crate) trait ParamDyn {
     fn set(&mut self, src: &[f32]);
     /// Resets the Adam moments.
     fn reset_moments(&mut self);
-    /// A copy of the gradient recorded in `grads` (zeros when none).
+    /// A copy of the gradient recorded in `grads` (zeros when none); used by the gradient
+    /// checks.
+    #[cfg_attr(not(test), allow(dead_code))]
     fn grad(&self, grads: &mut Gradients<f32, Cpu>) -> Result<Vec<f32>, CpuError>;
     /// One Adam step with the gradient recorded in `grads` (none recorded: no change).
     fn adam(&mut self, grads: &mut Gradients<f32, Cpu>, cfg: &crate::AdamConfig, t: u64)

@@ -1,0 +1,84 @@
+//! Times a supervised training step and batch-1 inference, printing lines shaped like the
+//! PyTorch peer's (`/work/shared/peers/torch_cnn.py`).
+//!
+//! usage: `bench_net [paper|light|tiny] [in_channels] [steps] [batch]`
+
+use std::time::Instant;
+
+use mimalloc::MiMalloc;
+use mocap_net::{AdamConfig, InputSpec, NetConfig, Prediction, Preset, Regressor, SupervisionWeights};
+
+#[global_allocator]
+static GLOBAL: MiMalloc = MiMalloc;
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let preset: Preset = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(Preset::Paper);
+    let cin: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(3);
+    let steps: usize = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(5);
+    let batch: usize = args.get(4).map(|s| s.parse()).transpose()?.unwrap_or(8);
+    let mut cfg = NetConfig::new(preset);
+    cfg.input = if cin >= 3 {
+        InputSpec { rgb: true, heatmaps: cin - 3, size: 128 }
+    } else {
+        InputSpec { rgb: false, heatmaps: cin, size: 128 }
+    };
+    let mut net = Regressor::new(cfg)?;
+    let n = cfg.input.sample_len();
+    let mut state = 12345u64;
+    let mut rnd = || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    };
+    let images: Vec<f32> = (0..batch * n).map(|_| rnd()).collect();
+    let targets: Vec<Prediction> = (0..batch)
+        .map(|_| {
+            let mut t = Prediction::zeros(500.0);
+            t.pose.iter_mut().for_each(|v| *v = 0.3 * rnd());
+            t.betas.iter_mut().for_each(|v| *v = rnd());
+            t
+        })
+        .collect();
+    println!(
+        "mocap-net preset {} threads {} cin {} params {} batch {}",
+        preset,
+        rayon::current_num_threads(),
+        cin,
+        net.num_params(),
+        batch
+    );
+    let adam = AdamConfig::default();
+    let w = SupervisionWeights::default();
+    let mut times = Vec::new();
+    for s in 0..=steps {
+        let t0 = Instant::now();
+        let loss = net.supervised_step(&images, &targets, &w, &adam)?;
+        let dt = t0.elapsed().as_secs_f64();
+        println!("step {s}: loss {loss:.4} total {dt:.3}s");
+        if s > 0 {
+            times.push(dt);
+        }
+    }
+    let med = median(&mut times);
+    println!(
+        "TRAIN batch {batch}: median step {med:.3}s (min {:.3}s)  {:.2} img/s",
+        times[0],
+        batch as f64 / med
+    );
+    let x1 = &images[..n];
+    let mut it = Vec::new();
+    for _ in 0..(2 * steps).max(5) {
+        let t0 = Instant::now();
+        let p = net.infer(x1)?;
+        it.push(t0.elapsed().as_secs_f64());
+        assert_eq!(p.len(), 1);
+    }
+    let med = median(&mut it);
+    println!("INFER batch 1: median {:.2} ms (min {:.2} ms)", med * 1e3, it[0] * 1e3);
+    Ok(())
+}
