@@ -1,6 +1,10 @@
 //! Loading and saving SMPL model files: every supported variant, round trips, and typed errors
 //! (never a panic) on bad files. Bad files are generated at run time in a temporary folder.
 
+// Test helpers outside `#[test]` functions unwrap too (clippy's allow-unwrap-in-tests covers
+// only the test functions themselves).
+#![allow(clippy::unwrap_used)]
+
 use mocap_smpl::{BodyModel, LoadOptions, ModelData, SmplError, SMPL_PARENTS};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -17,7 +21,8 @@ impl TempDir {
     fn new(tag: &str) -> Self {
         static COUNTER: AtomicUsize = AtomicUsize::new(0);
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let dir = std::env::temp_dir().join(format!("mocap-smpl-io-{}-{tag}-{n}", std::process::id()));
+        let dir =
+            std::env::temp_dir().join(format!("mocap-smpl-io-{}-{tag}-{n}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         Self(dir)
@@ -37,9 +42,11 @@ impl Drop for TempDir {
 
 fn npy(descr: &str, fortran: bool, shape: &[usize], payload: &[u8]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape_text = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
+    let shape_text =
+        if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
     let fo = if fortran { "True" } else { "False" };
-    let mut header = format!("{{'descr': '{descr}', 'fortran_order': {fo}, 'shape': {shape_text}, }}");
+    let mut header =
+        format!("{{'descr': '{descr}', 'fortran_order': {fo}, 'shape': {shape_text}, }}");
     while (10 + header.len() + 1) % 64 != 0 {
         header.push(' ');
     }
@@ -54,7 +61,8 @@ fn npy(descr: &str, fortran: bool, shape: &[usize], payload: &[u8]) -> Vec<u8> {
 fn write_npz(path: &Path, members: &[(String, Vec<u8>)], deflate: bool) {
     let file = std::fs::File::create(path).unwrap();
     let mut zip = zip::ZipWriter::new(file);
-    let method = if deflate { zip::CompressionMethod::Deflated } else { zip::CompressionMethod::Stored };
+    let method =
+        if deflate { zip::CompressionMethod::Deflated } else { zip::CompressionMethod::Stored };
     let options = zip::write::SimpleFileOptions::default().compression_method(method);
     for (name, bytes) in members {
         zip.start_file(name.as_str(), options).unwrap();
@@ -97,7 +105,11 @@ fn small_arrays() -> Arrays {
         ("J_regressor".into(), vec![24, v], to64(&d.j_regressor)),
         ("weights".into(), vec![v, 24], to64(&d.weights)),
         ("kintree_table".into(), vec![2, 24], kt),
-        ("f".into(), vec![d.faces.len(), 3], d.faces.iter().flatten().map(|&i| f64::from(i)).collect()),
+        (
+            "f".into(),
+            vec![d.faces.len(), 3],
+            d.faces.iter().flatten().map(|&i| f64::from(i)).collect(),
+        ),
     ])
 }
 
@@ -297,7 +309,8 @@ fn save_npz_round_trips_bit_exactly() {
             assert_eq!(x.len(), y.len());
         }
         // No temporary file is left behind.
-        let names: Vec<_> = std::fs::read_dir(&dir.0).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> =
+            std::fs::read_dir(&dir.0).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names, vec![std::ffi::OsString::from("saved.npz")]);
     }
 }
@@ -360,12 +373,25 @@ fn wrong_shapes_are_named() {
     let path = dir.file("shape.npz");
     // shapedirs for the wrong number of vertices.
     let mut members = arrays.members("<f8", "<i8");
-    replace(&mut members, "shapedirs", npy("<f8", false, &[297, 3, 10], &encode("<f8", &vec![0.0; 297 * 30])));
+    replace(
+        &mut members,
+        "shapedirs",
+        npy("<f8", false, &[297, 3, 10], &encode("<f8", &vec![0.0; 297 * 30])),
+    );
     write_npz(&path, &members, false);
-    assert_bad(&BodyModel::from_npz(&path).unwrap_err(), "shapedirs", "(298, 3, NB), got (297, 3, 10)", &path);
+    assert_bad(
+        &BodyModel::from_npz(&path).unwrap_err(),
+        "shapedirs",
+        "(298, 3, NB), got (297, 3, 10)",
+        &path,
+    );
     // J_regressor transposed.
     let mut members = arrays.members("<f8", "<i8");
-    replace(&mut members, "J_regressor", npy("<f8", false, &[298, 24], &encode("<f8", &vec![0.0; 298 * 24])));
+    replace(
+        &mut members,
+        "J_regressor",
+        npy("<f8", false, &[298, 24], &encode("<f8", &vec![0.0; 298 * 24])),
+    );
     write_npz(&path, &members, false);
     assert_bad(&BodyModel::from_npz(&path).unwrap_err(), "J_regressor", "(24, 298)", &path);
     // faces with 4 columns.
@@ -386,7 +412,12 @@ fn nan_values_are_named() {
     let mut members = arrays.members("<f8", "<i8");
     replace(&mut members, "weights", npy("<f8", false, shape, &encode("<f8", &w)));
     write_npz(&path, &members, false);
-    assert_bad(&BodyModel::from_npz(&path).unwrap_err(), "weights", "value 100 is not finite", &path);
+    assert_bad(
+        &BodyModel::from_npz(&path).unwrap_err(),
+        "weights",
+        "value 100 is not finite",
+        &path,
+    );
 }
 
 #[test]
@@ -435,7 +466,12 @@ fn bad_indices_are_named() {
     let mut members = arrays.members("<f8", "<i8");
     replace(&mut members, "kintree_table", npy("<i8", false, shape, &encode("<i8", &kt)));
     write_npz(&path, &members, false);
-    assert_bad(&BodyModel::from_npz(&path).unwrap_err(), "kintree_table", "joint 5 has parent 7", &path);
+    assert_bad(
+        &BodyModel::from_npz(&path).unwrap_err(),
+        "kintree_table",
+        "joint 5 has parent 7",
+        &path,
+    );
 }
 
 #[test]
@@ -446,7 +482,10 @@ fn truncated_and_non_zip_files_are_format_errors() {
         let path = dir.file("cut.npz");
         std::fs::write(&path, &bytes[..cut]).unwrap();
         let err = BodyModel::from_npz(&path).unwrap_err();
-        assert!(matches!(&err, SmplError::Format { path: p, .. } if p == &path), "cut {cut}: {err:?}");
+        assert!(
+            matches!(&err, SmplError::Format { path: p, .. } if p == &path),
+            "cut {cut}: {err:?}"
+        );
     }
     let path = dir.file("text.npz");
     std::fs::write(&path, "this is not a zip archive").unwrap();
@@ -497,7 +536,11 @@ fn fuzz(original: &[u8], name: &str, iterations: usize, seed: u64) {
                 // Flip bits near the start or end, where the headers and directories are.
                 let n = bytes.len();
                 for _ in 0..1 + rng.below(4) {
-                    let i = if rng.below(2) == 0 { rng.below(512.min(n)) } else { n - 1 - rng.below(512.min(n)) };
+                    let i = if rng.below(2) == 0 {
+                        rng.below(512.min(n))
+                    } else {
+                        n - 1 - rng.below(512.min(n))
+                    };
                     bytes[i] = rng.next() as u8;
                 }
             }
@@ -513,7 +556,12 @@ fn fuzz(original: &[u8], name: &str, iterations: usize, seed: u64) {
 
 #[test]
 fn fuzz_npz_quick() {
-    fuzz(&std::fs::read(data_path("small_model.npz")).unwrap(), "f.npz", 100, 0x9E37_79B9_7F4A_7C15);
+    fuzz(
+        &std::fs::read(data_path("small_model.npz")).unwrap(),
+        "f.npz",
+        100,
+        0x9E37_79B9_7F4A_7C15,
+    );
 }
 
 #[test]
@@ -540,8 +588,11 @@ fn every_pickle_flavour_gives_the_npz_model() {
     // Written by scripts/make_pickle_fixtures.py: the same tiny model (4 vertices, 3 betas).
     let want = BodyModel::from_npz(pickle_path("tiny.npz")).unwrap();
     assert_eq!(want.num_betas(), 3);
-    for name in ["tiny_p0", "tiny_p1", "tiny_p2", "tiny_p3", "tiny_p4", "tiny_p5", "tiny_py2", "tiny_odd"] {
-        let got = BodyModel::load(pickle_path(&format!("{name}.pkl"))).unwrap_or_else(|e| panic!("{name}: {e}"));
+    for name in
+        ["tiny_p0", "tiny_p1", "tiny_p2", "tiny_p3", "tiny_p4", "tiny_p5", "tiny_py2", "tiny_odd"]
+    {
+        let got = BodyModel::load(pickle_path(&format!("{name}.pkl")))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(got.data(), want.data(), "{name}");
     }
 }
@@ -563,7 +614,10 @@ fn bad_pickles_are_typed_errors() {
         let path = dir.file("cut.pkl");
         std::fs::write(&path, &bytes[..cut]).unwrap();
         let err = BodyModel::from_pkl(&path).unwrap_err();
-        assert!(matches!(&err, SmplError::Format { path: p, message } if p == &path && message.contains("truncated")), "cut {cut}: {err}");
+        assert!(
+            matches!(&err, SmplError::Format { path: p, message } if p == &path && message.contains("truncated")),
+            "cut {cut}: {err}"
+        );
     }
     // Not a pickle at all.
     let path = dir.file("text.pkl");
@@ -574,19 +628,39 @@ fn bad_pickles_are_typed_errors() {
     let err = BodyModel::from_pkl(&path).unwrap_err();
     assert!(err.to_string().contains("not a dict"), "{err}");
     // A dict without the arrays: {'v_template': 1.5}
-    std::fs::write(&path, b"\x80\x02}q\x00X\x0a\x00\x00\x00v_templateq\x01G?\xf8\x00\x00\x00\x00\x00\x00s.").unwrap();
-    assert_bad(&BodyModel::from_pkl(&path).unwrap_err(), "v_template", "expected a numpy array, found a float", &path);
+    std::fs::write(
+        &path,
+        b"\x80\x02}q\x00X\x0a\x00\x00\x00v_templateq\x01G?\xf8\x00\x00\x00\x00\x00\x00s.",
+    )
+    .unwrap();
+    assert_bad(
+        &BodyModel::from_pkl(&path).unwrap_err(),
+        "v_template",
+        "expected a numpy array, found a float",
+        &path,
+    );
     // An unknown class where an array should be: opaque, never executed.
-    std::fs::write(&path, b"\x80\x02}X\x0a\x00\x00\x00v_templatecos\nsystem\nX\x02\x00\x00\x00lsq\x00\x85Rs.").unwrap();
+    std::fs::write(
+        &path,
+        b"\x80\x02}X\x0a\x00\x00\x00v_templatecos\nsystem\nX\x02\x00\x00\x00lsq\x00\x85Rs.",
+    )
+    .unwrap();
     assert_bad(&BodyModel::from_pkl(&path).unwrap_err(), "v_template", "os.system", &path);
     // A dict missing a key.
     std::fs::write(&path, b"\x80\x02}X\x03\x00\x00\x00fooK\x01s.").unwrap();
-    assert!(matches!(BodyModel::from_pkl(&path).unwrap_err(), SmplError::MissingKey { key, .. } if key == "v_template"));
+    assert!(
+        matches!(BodyModel::from_pkl(&path).unwrap_err(), SmplError::MissingKey { key, .. } if key == "v_template")
+    );
 }
 
 #[test]
 fn fuzz_pkl_quick() {
-    fuzz(&std::fs::read(data_path("small_model.pkl")).unwrap(), "f.pkl", 100, 0xD1B5_4A32_D192_ED03);
+    fuzz(
+        &std::fs::read(data_path("small_model.pkl")).unwrap(),
+        "f.pkl",
+        100,
+        0xD1B5_4A32_D192_ED03,
+    );
     fuzz(&std::fs::read(pickle_path("tiny_p0.pkl")).unwrap(), "f0.pkl", 100, 77);
 }
 

@@ -65,11 +65,16 @@ pub(crate) trait ArraySource {
 }
 
 /// The required keys, in the order they are read.
-const KEYS: [&str; 7] = ["v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f"];
+const KEYS: [&str; 7] =
+    ["v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f"];
 
 /// Builds a [`SmplError::BadArray`] for `path` / `key`.
 pub(crate) fn bad_array(path: &Path, key: &str, message: impl Into<String>) -> SmplError {
-    SmplError::BadArray { source_name: path.display().to_string(), key: key.to_string(), message: message.into() }
+    SmplError::BadArray {
+        source_name: path.display().to_string(),
+        key: key.to_string(),
+        message: message.into(),
+    }
 }
 
 /// Builds a [`SmplError::Format`] for `path`.
@@ -86,12 +91,23 @@ fn shape_text(shape: &[usize]) -> String {
 }
 
 /// Checks `a` against an expected shape (`None` = any size) described as `layout`.
-fn check_shape(path: &Path, key: &str, a: &RawArray, want: &[Option<usize>], layout: &str) -> Result<()> {
-    let ok = a.shape.len() == want.len() && a.shape.iter().zip(want).all(|(&d, w)| w.is_none_or(|w| w == d));
+fn check_shape(
+    path: &Path,
+    key: &str,
+    a: &RawArray,
+    want: &[Option<usize>],
+    layout: &str,
+) -> Result<()> {
+    let ok = a.shape.len() == want.len()
+        && a.shape.iter().zip(want).all(|(&d, w)| w.is_none_or(|w| w == d));
     if ok {
         Ok(())
     } else {
-        Err(bad_array(path, key, format!("expected shape {layout}, got {} ({})", shape_text(&a.shape), a.dtype)))
+        Err(bad_array(
+            path,
+            key,
+            format!("expected shape {layout}, got {} ({})", shape_text(&a.shape), a.dtype),
+        ))
     }
 }
 
@@ -123,7 +139,11 @@ fn to_ints(path: &Path, key: &str, elems: Elems) -> Result<Vec<i128>> {
 
 /// Checks shapes and dtypes of the arrays in `src` and builds the model data (not yet validated
 /// for content; [`finish`] does that).
-pub(crate) fn assemble(path: &Path, src: &mut dyn ArraySource, opts: &LoadOptions) -> Result<ModelData> {
+pub(crate) fn assemble(
+    path: &Path,
+    src: &mut dyn ArraySource,
+    opts: &LoadOptions,
+) -> Result<ModelData> {
     let [k_vt, k_sd, k_pd, k_jr, k_w, k_kt, k_f] = KEYS;
 
     let vt = src.take(k_vt)?;
@@ -143,7 +163,10 @@ pub(crate) fn assemble(path: &Path, src: &mut dyn ArraySource, opts: &LoadOption
             return Err(bad_array(
                 path,
                 k_sd,
-                format!("{n} shape components requested, but the file has {nb_file} (shape {})", shape_text(&sd.shape)),
+                format!(
+                    "{n} shape components requested, but the file has {nb_file} (shape {})",
+                    shape_text(&sd.shape)
+                ),
             ))
         }
         Some(n) => n,
@@ -162,7 +185,13 @@ pub(crate) fn assemble(path: &Path, src: &mut dyn ArraySource, opts: &LoadOption
     if pd.shape.len() == 2 {
         check_shape(path, k_pd, &pd, &[Some(3 * v), Some(NUM_POSE_BLEND)], &vs("(V, 3, 207)"))?;
     } else {
-        check_shape(path, k_pd, &pd, &[Some(v), Some(3), Some(NUM_POSE_BLEND)], &vs("(V, 3, 207)"))?;
+        check_shape(
+            path,
+            k_pd,
+            &pd,
+            &[Some(v), Some(3), Some(NUM_POSE_BLEND)],
+            &vs("(V, 3, 207)"),
+        )?;
     }
 
     let jr = src.take(k_jr)?;
@@ -179,8 +208,9 @@ pub(crate) fn assemble(path: &Path, src: &mut dyn ArraySource, opts: &LoadOption
     // 4294967295, i.e. uint32(-1)).
     for (k, parent) in parents.iter_mut().enumerate().skip(1) {
         let p = kt[k];
-        *parent = i32::try_from(p)
-            .map_err(|_| bad_array(path, k_kt, format!("joint {k} has parent {p}, which is not a joint index")))?;
+        *parent = i32::try_from(p).map_err(|_| {
+            bad_array(path, k_kt, format!("joint {k} has parent {p}, which is not a joint index"))
+        })?;
     }
 
     let f = src.take(k_f)?;
@@ -192,10 +222,13 @@ pub(crate) fn assemble(path: &Path, src: &mut dyn ArraySource, opts: &LoadOption
         .map(|(i, t)| {
             let mut face = [0u32; 3];
             for (dst, &x) in face.iter_mut().zip(t) {
-                *dst = u32::try_from(x)
-                    .ok()
-                    .filter(|&x| (x as usize) < v)
-                    .ok_or_else(|| bad_array(path, k_f, format!("face {i} = {t:?} indexes outside the {v} vertices")))?;
+                *dst = u32::try_from(x).ok().filter(|&x| (x as usize) < v).ok_or_else(|| {
+                    bad_array(
+                        path,
+                        k_f,
+                        format!("face {i} = {t:?} indexes outside the {v} vertices"),
+                    )
+                })?;
             }
             Ok(face)
         })

@@ -34,7 +34,11 @@ struct Dtype {
 
 /// Parses a numpy type string such as `<f8`.
 fn parse_descr(descr: &str) -> Result<Dtype, String> {
-    let unsupported = |what: &str| Err(format!("unsupported dtype '{descr}' ({what}); expected a real float, integer or bool array"));
+    let unsupported = |what: &str| {
+        Err(format!(
+            "unsupported dtype '{descr}' ({what}); expected a real float, integer or bool array"
+        ))
+    };
     let (big_endian, rest) = match descr.chars().next() {
         Some('<') => (false, &descr[1..]),
         Some('>') => (true, &descr[1..]),
@@ -58,12 +62,12 @@ fn parse_descr(descr: &str) -> Result<Dtype, String> {
         Some('V') => return unsupported("raw bytes"),
         _ => return unsupported("unknown kind"),
     };
-    let ok = match (kind, size) {
-        (Kind::Float, Some(4 | 8)) => true,
-        (Kind::Int | Kind::Uint, Some(1 | 2 | 4 | 8)) => true,
-        (Kind::Bool, Some(1)) => true,
-        _ => false,
-    };
+    let ok = matches!(
+        (kind, size),
+        (Kind::Float, Some(4 | 8))
+            | (Kind::Int | Kind::Uint, Some(1 | 2 | 4 | 8))
+            | (Kind::Bool, Some(1))
+    );
     if !ok {
         return unsupported("unsupported element size");
     }
@@ -216,7 +220,12 @@ fn parse_header(text: &[u8]) -> Result<(String, bool, Vec<u64>), String> {
         match lx.peek() {
             Some(b',') => lx.pos += 1,
             Some(b'}') => {}
-            _ => return Err(format!("malformed .npy header: expected ',' or '}}' at byte {}", lx.pos)),
+            _ => {
+                return Err(format!(
+                    "malformed .npy header: expected ',' or '}}' at byte {}",
+                    lx.pos
+                ))
+            }
         }
     }
     match (descr, fortran, shape) {
@@ -257,14 +266,20 @@ pub(crate) fn decode(bytes: &[u8]) -> Result<RawArray, String> {
 
 /// Builds an array from a numpy type string, a shape and raw element bytes (as in a pickled
 /// ndarray), checking that the byte count matches.
-pub(crate) fn from_raw(descr: &str, shape: &[u64], fortran: bool, data: &[u8]) -> Result<RawArray, String> {
+pub(crate) fn from_raw(
+    descr: &str,
+    shape: &[u64],
+    fortran: bool,
+    data: &[u8],
+) -> Result<RawArray, String> {
     let dtype = parse_descr(descr)?;
     let count = shape
         .iter()
         .try_fold(1u64, |acc, &d| acc.checked_mul(d))
         .and_then(|n| usize::try_from(n).ok())
         .ok_or_else(|| format!("shape {shape:?} is too large"))?;
-    let want = count.checked_mul(dtype.size).ok_or_else(|| format!("shape {shape:?} is too large"))?;
+    let want =
+        count.checked_mul(dtype.size).ok_or_else(|| format!("shape {shape:?} is too large"))?;
     if data.len() != want {
         return Err(format!(
             "shape {shape:?} of '{descr}' needs {want} bytes of data, found {}{}",
@@ -294,17 +309,33 @@ fn decode_elems(data: &[u8], dt: Dtype) -> Elems {
     let big = dt.big_endian;
     let chunks = data.chunks_exact(dt.size);
     match (dt.kind, dt.size) {
-        (Kind::Float, 4) => Elems::Float(chunks.map(|c| f32::from_le_bytes(word(c, big)) as f64).collect()),
-        (Kind::Float, _) => Elems::Float(chunks.map(|c| f64::from_le_bytes(word(c, big))).collect()),
+        (Kind::Float, 4) => {
+            Elems::Float(chunks.map(|c| f32::from_le_bytes(word(c, big)) as f64).collect())
+        }
+        (Kind::Float, _) => {
+            Elems::Float(chunks.map(|c| f64::from_le_bytes(word(c, big))).collect())
+        }
         (Kind::Bool, _) => Elems::Int(chunks.map(|c| i128::from(c[0] != 0)).collect()),
         (Kind::Int, 1) => Elems::Int(chunks.map(|c| i128::from(c[0] as i8)).collect()),
-        (Kind::Int, 2) => Elems::Int(chunks.map(|c| i128::from(i16::from_le_bytes(word(c, big)))).collect()),
-        (Kind::Int, 4) => Elems::Int(chunks.map(|c| i128::from(i32::from_le_bytes(word(c, big)))).collect()),
-        (Kind::Int, _) => Elems::Int(chunks.map(|c| i128::from(i64::from_le_bytes(word(c, big)))).collect()),
+        (Kind::Int, 2) => {
+            Elems::Int(chunks.map(|c| i128::from(i16::from_le_bytes(word(c, big)))).collect())
+        }
+        (Kind::Int, 4) => {
+            Elems::Int(chunks.map(|c| i128::from(i32::from_le_bytes(word(c, big)))).collect())
+        }
+        (Kind::Int, _) => {
+            Elems::Int(chunks.map(|c| i128::from(i64::from_le_bytes(word(c, big)))).collect())
+        }
         (Kind::Uint, 1) => Elems::Int(chunks.map(|c| i128::from(c[0])).collect()),
-        (Kind::Uint, 2) => Elems::Int(chunks.map(|c| i128::from(u16::from_le_bytes(word(c, big)))).collect()),
-        (Kind::Uint, 4) => Elems::Int(chunks.map(|c| i128::from(u32::from_le_bytes(word(c, big)))).collect()),
-        (Kind::Uint, _) => Elems::Int(chunks.map(|c| i128::from(u64::from_le_bytes(word(c, big)))).collect()),
+        (Kind::Uint, 2) => {
+            Elems::Int(chunks.map(|c| i128::from(u16::from_le_bytes(word(c, big)))).collect())
+        }
+        (Kind::Uint, 4) => {
+            Elems::Int(chunks.map(|c| i128::from(u32::from_le_bytes(word(c, big)))).collect())
+        }
+        (Kind::Uint, _) => {
+            Elems::Int(chunks.map(|c| i128::from(u64::from_le_bytes(word(c, big)))).collect())
+        }
     }
 }
 
@@ -373,12 +404,14 @@ impl NpyElem for i64 {
 /// Encodes a C-order array as a version-1.0 `.npy` file (header padded to 64 bytes, as numpy does).
 pub(crate) fn encode<T: NpyElem>(shape: &[usize], values: &[T]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape_text = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
-    let mut header = format!("{{'descr': '{}', 'fortran_order': False, 'shape': {}, }}", T::DESCR, shape_text);
+    let shape_text =
+        if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
+    let mut header =
+        format!("{{'descr': '{}', 'fortran_order': False, 'shape': {}, }}", T::DESCR, shape_text);
     let unpadded = MAGIC.len() + 4 + header.len() + 1;
     header.extend(std::iter::repeat_n(' ', (64 - unpadded % 64) % 64));
     header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + values.len() * std::mem::size_of::<T>());
+    let mut out = Vec::with_capacity(10 + header.len() + std::mem::size_of_val(values));
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&[1, 0]);
     // The header of an SMPL array is far below 64 KiB.
@@ -441,12 +474,15 @@ mod tests {
         }
         let e = decode(&bytes[..bytes.len() - 1]).unwrap_err();
         assert!(e.contains("truncated"), "{e}");
-        for (descr, what) in [("<c16", "complex"), ("<U3", "string"), ("|O", "objects"), ("<f2", "size")] {
+        for (descr, what) in
+            [("<c16", "complex"), ("<U3", "string"), ("|O", "objects"), ("<f2", "size")]
+        {
             let e = parse_descr(descr).unwrap_err();
             assert!(e.contains(what), "{descr}: {e}");
         }
         // Overflowing shapes are an error, not an overflow.
-        let header = b"{'descr': '<f8', 'fortran_order': False, 'shape': (18446744073709551615, 3), }\n";
+        let header =
+            b"{'descr': '<f8', 'fortran_order': False, 'shape': (18446744073709551615, 3), }\n";
         let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
         bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
         bytes.extend_from_slice(header);

@@ -21,7 +21,8 @@ pub(crate) struct NpzSource {
 impl NpzSource {
     /// Opens `path` and reads the zip directory.
     pub(crate) fn open(path: &Path) -> Result<Self> {
-        let file = File::open(path).map_err(|source| SmplError::Io { path: path.to_path_buf(), source })?;
+        let file = File::open(path)
+            .map_err(|source| SmplError::Io { path: path.to_path_buf(), source })?;
         let zip = zip::ZipArchive::new(BufReader::new(file)).map_err(|e| {
             format_error(path, format!("not a valid .npz (an .npz is a zip archive of .npy arrays; the file is not a zip or is truncated): {e}"))
         })?;
@@ -31,11 +32,22 @@ impl NpzSource {
     /// Reads member `name` completely, with bounded memory.
     fn read_member(&mut self, key: &str, name: &str) -> Result<Vec<u8>> {
         let path = &self.path;
-        let member_err = |e: &dyn std::fmt::Display| format_error(path, format!("member `{name}` (key `{key}`) is corrupt or truncated: {e}"));
+        let member_err = |e: &dyn std::fmt::Display| {
+            format_error(
+                path,
+                format!("member `{name}` (key `{key}`) is corrupt or truncated: {e}"),
+            )
+        };
         let entry = self.zip.by_name(name).map_err(|e| member_err(&e))?;
         let size = entry.size();
         if size > MAX_MEMBER_BYTES {
-            return Err(bad_array(path, key, format!("member `{name}` is {size} bytes, more than the {MAX_MEMBER_BYTES} accepted")));
+            return Err(bad_array(
+                path,
+                key,
+                format!(
+                    "member `{name}` is {size} bytes, more than the {MAX_MEMBER_BYTES} accepted"
+                ),
+            ));
         }
         let mut buf = Vec::with_capacity(size.min(1 << 26) as usize);
         entry.take(size + 1).read_to_end(&mut buf).map_err(|e| member_err(&e))?;

@@ -100,7 +100,13 @@ enum Obj {
     /// `func(*args)` (`REDUCE`, `INST`, `OBJ`) or `func.__new__(func, *args)` (`NEWOBJ`), never
     /// executed; `state` is what `BUILD` gave it, `items` / `entries` what `APPENDS` /
     /// `SETITEMS` added (list and dict subclasses).
-    Call { func: Global, args: Vec<Value>, state: Option<Value>, items: Vec<Value>, entries: Vec<(Value, Value)> },
+    Call {
+        func: Global,
+        args: Vec<Value>,
+        state: Option<Value>,
+        items: Vec<Value>,
+        entries: Vec<(Value, Value)>,
+    },
 }
 
 /// The stack machine.
@@ -124,7 +130,11 @@ impl<'a> Machine<'a> {
                 self.pos = end;
                 Ok(s)
             }
-            None => Err(format!("truncated: needs {n} more bytes at byte {}, the file has {}", self.pos, self.data.len())),
+            None => Err(format!(
+                "truncated: needs {n} more bytes at byte {}, the file has {}",
+                self.pos,
+                self.data.len()
+            )),
         }
     }
 
@@ -192,7 +202,8 @@ impl<'a> Machine<'a> {
     }
 
     fn pop_mark(&mut self, op: &str) -> PResult<Vec<Value>> {
-        let m = self.marks.pop().ok_or_else(|| format!("{op} at byte {} without a MARK", self.pos))?;
+        let m =
+            self.marks.pop().ok_or_else(|| format!("{op} at byte {} without a MARK", self.pos))?;
         Ok(self.stack.split_off(m.min(self.stack.len())))
     }
 
@@ -219,12 +230,20 @@ impl<'a> Machine<'a> {
     fn as_global(v: Value, op: &str, pos: usize) -> PResult<Global> {
         match v {
             Value::Global(g) => Ok(g),
-            other => Err(format!("{op} at byte {pos}: calls {}, not a class or function", other.kind())),
+            other => {
+                Err(format!("{op} at byte {pos}: calls {}, not a class or function", other.kind()))
+            }
         }
     }
 
     fn call(&mut self, func: Global, args: Vec<Value>) {
-        self.push_obj(Obj::Call { func, args, state: None, items: Vec::new(), entries: Vec::new() });
+        self.push_obj(Obj::Call {
+            func,
+            args,
+            state: None,
+            items: Vec::new(),
+            entries: Vec::new(),
+        });
     }
 
     /// The arena index of the container on top of the stack.
@@ -264,7 +283,9 @@ impl<'a> Machine<'a> {
     }
 
     fn get(&mut self, idx: u32, op: &str) -> PResult<()> {
-        let v = self.memo.get(&idx).cloned().ok_or_else(|| format!("{op} at byte {}: memo entry {idx} was never stored", self.pos))?;
+        let v = self.memo.get(&idx).cloned().ok_or_else(|| {
+            format!("{op} at byte {}: memo entry {idx} was never stored", self.pos)
+        })?;
         self.stack.push(v);
         Ok(())
     }
@@ -283,7 +304,9 @@ impl<'a> Machine<'a> {
     fn run(&mut self) -> PResult<Value> {
         loop {
             let at = self.pos;
-            let op = self.byte().map_err(|_| format!("truncated: the pickle ends at byte {at} without STOP"))?;
+            let op = self
+                .byte()
+                .map_err(|_| format!("truncated: the pickle ends at byte {at} without STOP"))?;
             match op {
                 b'(' => self.marks.push(self.stack.len()),
                 b'.' => return self.pop("STOP"),
@@ -314,7 +337,14 @@ impl<'a> Machine<'a> {
                     let t = t.strip_suffix('L').unwrap_or(t);
                     let v = match t.trim().parse::<i64>() {
                         Ok(n) => Value::Int(n),
-                        Err(_) if !t.is_empty() && t.trim_start_matches('-').bytes().all(|b| b.is_ascii_digit()) => Value::BigInt,
+                        Err(_)
+                            if !t.is_empty()
+                                && t.trim_start_matches('-')
+                                    .bytes()
+                                    .all(|b| b.is_ascii_digit()) =>
+                        {
+                            Value::BigInt
+                        }
                         Err(_) => return Err(format!("LONG at byte {at}: bad number {t:?}")),
                     };
                     self.stack.push(v);
@@ -332,7 +362,8 @@ impl<'a> Machine<'a> {
                     self.stack.push(Value::Int(i64::from(v)));
                 }
                 0x8a | 0x8b => {
-                    let n = if op == 0x8a { usize::from(self.byte()?) } else { self.u32()? as usize };
+                    let n =
+                        if op == 0x8a { usize::from(self.byte()?) } else { self.u32()? as usize };
                     let b = self.take(n)?;
                     let v = if n == 0 {
                         Value::Int(0)
@@ -359,14 +390,16 @@ impl<'a> Machine<'a> {
                 }
                 b'S' => {
                     let l = self.line()?;
-                    let b = parse_py_string_literal(l).ok_or_else(|| format!("STRING at byte {at}: bad string literal"))?;
+                    let b = parse_py_string_literal(l)
+                        .ok_or_else(|| format!("STRING at byte {at}: bad string literal"))?;
                     self.stack.push(Value::Bytes(b.into()));
                 }
                 b'T' | b'U' | b'B' | b'C' | 0x8e | 0x96 => {
                     let n = match op {
                         b'T' => {
                             let n = self.u32()? as i32;
-                            usize::try_from(n).map_err(|_| format!("BINSTRING at byte {at}: negative length"))?
+                            usize::try_from(n)
+                                .map_err(|_| format!("BINSTRING at byte {at}: negative length"))?
                         }
                         b'U' | b'C' => usize::from(self.byte()?),
                         b'B' => self.u32()? as usize,
@@ -377,7 +410,8 @@ impl<'a> Machine<'a> {
                 }
                 b'V' => {
                     let l = self.line()?;
-                    let s = decode_raw_unicode_escape(l).ok_or_else(|| format!("UNICODE at byte {at}: bad escape"))?;
+                    let s = decode_raw_unicode_escape(l)
+                        .ok_or_else(|| format!("UNICODE at byte {at}: bad escape"))?;
                     self.stack.push(Value::Str(s.into()));
                 }
                 b'X' | 0x8c | 0x8d => {
@@ -388,7 +422,8 @@ impl<'a> Machine<'a> {
                     };
                     let b = self.take(n)?;
                     // Python writes surrogates with 'surrogatepass'; no model file has them.
-                    let s = std::str::from_utf8(b).map_err(|_| format!("string at byte {at} is not valid UTF-8"))?;
+                    let s = std::str::from_utf8(b)
+                        .map_err(|_| format!("string at byte {at} is not valid UTF-8"))?;
                     self.stack.push(Value::Str(s.into()));
                 }
                 b']' => self.push_obj(Obj::List(Vec::new())),
@@ -445,14 +480,21 @@ impl<'a> Machine<'a> {
                 b'c' => {
                     let module = self.line_text()?;
                     let name = self.line_text()?;
-                    self.stack.push(Value::Global(Global { module: module.into(), name: name.into() }));
+                    self.stack
+                        .push(Value::Global(Global { module: module.into(), name: name.into() }));
                 }
                 0x93 => {
                     let name = self.pop("STACK_GLOBAL")?;
                     let module = self.pop("STACK_GLOBAL")?;
                     match (module, name) {
-                        (Value::Str(module), Value::Str(name)) => self.stack.push(Value::Global(Global { module, name })),
-                        _ => return Err(format!("STACK_GLOBAL at byte {at}: module and name must be strings")),
+                        (Value::Str(module), Value::Str(name)) => {
+                            self.stack.push(Value::Global(Global { module, name }))
+                        }
+                        _ => {
+                            return Err(format!(
+                                "STACK_GLOBAL at byte {at}: module and name must be strings"
+                            ))
+                        }
                     }
                 }
                 b'i' => {
@@ -506,7 +548,8 @@ impl<'a> Machine<'a> {
                     self.put(idx, "LONG_BINPUT")?;
                 }
                 0x94 => {
-                    let idx = u32::try_from(self.memo.len()).map_err(|_| "memo too large".to_string())?;
+                    let idx =
+                        u32::try_from(self.memo.len()).map_err(|_| "memo too large".to_string())?;
                     self.put(idx, "MEMOIZE")?;
                 }
                 b'g' => {
@@ -531,9 +574,15 @@ impl<'a> Machine<'a> {
                 0x95 => {
                     self.u64()?;
                 }
-                b'P' | b'Q' => return Err(format!("persistent ids (opcode at byte {at}) are not supported")),
-                0x82..=0x84 => return Err(format!("extension-registry opcodes (byte {at}) are not supported")),
-                0x97 | 0x98 => return Err(format!("out-of-band buffers (byte {at}) are not supported")),
+                b'P' | b'Q' => {
+                    return Err(format!("persistent ids (opcode at byte {at}) are not supported"))
+                }
+                0x82..=0x84 => {
+                    return Err(format!("extension-registry opcodes (byte {at}) are not supported"))
+                }
+                0x97 | 0x98 => {
+                    return Err(format!("out-of-band buffers (byte {at}) are not supported"))
+                }
                 other => return Err(format!("unknown pickle opcode 0x{other:02x} at byte {at}")),
             }
         }
@@ -631,21 +680,37 @@ impl PklSource {
         let io_err = |source| SmplError::Io { path: path.to_path_buf(), source };
         let len = std::fs::metadata(path).map_err(io_err)?.len();
         if len > MAX_PICKLE_BYTES {
-            return Err(format_error(path, format!("{len} bytes is larger than the {MAX_PICKLE_BYTES} accepted for a pickle")));
+            return Err(format_error(
+                path,
+                format!("{len} bytes is larger than the {MAX_PICKLE_BYTES} accepted for a pickle"),
+            ));
         }
         let data = std::fs::read(path).map_err(io_err)?;
-        let mut m = Machine { data: &data, pos: 0, stack: Vec::new(), marks: Vec::new(), memo: HashMap::new(), arena: Vec::new() };
-        let root = m.run().map_err(|e| format_error(path, format!("not a valid SMPL pickle: {e}")))?;
+        let mut m = Machine {
+            data: &data,
+            pos: 0,
+            stack: Vec::new(),
+            marks: Vec::new(),
+            memo: HashMap::new(),
+            arena: Vec::new(),
+        };
+        let root =
+            m.run().map_err(|e| format_error(path, format!("not a valid SMPL pickle: {e}")))?;
         let Machine { mut arena, .. } = m;
         let entries = match root {
             Value::Ref(i) => match &mut arena[i] {
-                Obj::Dict(entries) | Obj::Call { entries, .. } if !entries.is_empty() => std::mem::take(entries),
+                Obj::Dict(entries) | Obj::Call { entries, .. } if !entries.is_empty() => {
+                    std::mem::take(entries)
+                }
                 _ => Vec::new(),
             },
             _ => Vec::new(),
         };
         if entries.is_empty() {
-            return Err(format_error(path, format!("the pickle holds {}, not a dict of SMPL arrays", root.kind())));
+            return Err(format_error(
+                path,
+                format!("the pickle holds {}, not a dict of SMPL arrays", root.kind()),
+            ));
         }
         Ok(Self { path: path.to_path_buf(), arena, root: entries })
     }
@@ -679,7 +744,9 @@ impl PklSource {
     /// The class an object was made from (`copy_reg._reconstructor(cls, base, state)` names it
     /// in its first argument).
     fn class_of<'s>(func: &'s Global, args: &'s [Value]) -> &'s Global {
-        if (func.is("copy_reg", "_reconstructor") || func.is("copyreg", "_reconstructor")) && !args.is_empty() {
+        if (func.is("copy_reg", "_reconstructor") || func.is("copyreg", "_reconstructor"))
+            && !args.is_empty()
+        {
             if let Value::Global(g) = &args[0] {
                 return g;
             }
@@ -697,7 +764,10 @@ impl PklSource {
             return Err(self.bad(key, format!("is a chumpy object ({class}): {CHUMPY_RECIPE}")));
         }
         if class.module.starts_with("scipy.sparse") {
-            let state = state.as_ref().or_else(|| args.get(2)).ok_or_else(|| self.bad(key, format!("{class} without a state")))?;
+            let state = state
+                .as_ref()
+                .or_else(|| args.get(2))
+                .ok_or_else(|| self.bad(key, format!("{class} without a state")))?;
             return self.sparse_to_dense(key, class, state);
         }
         self.plain_array(key, v)
@@ -709,14 +779,22 @@ impl PklSource {
         let Some(Obj::Call { func, args, state, .. }) = self.obj(v) else {
             return Err(self.bad(key, format!("expected a numpy array, found {}", v.kind())));
         };
-        if func.is("numpy.core.multiarray", "_reconstruct") || func.is("numpy._core.multiarray", "_reconstruct") {
-            let state = state.as_ref().ok_or_else(|| self.bad(key, "numpy array without a state"))?;
+        if func.is("numpy.core.multiarray", "_reconstruct")
+            || func.is("numpy._core.multiarray", "_reconstruct")
+        {
+            let state =
+                state.as_ref().ok_or_else(|| self.bad(key, "numpy array without a state"))?;
             return self.ndarray(key, state);
         }
-        if func.is("numpy.core.numeric", "_frombuffer") || func.is("numpy._core.numeric", "_frombuffer") {
+        if func.is("numpy.core.numeric", "_frombuffer")
+            || func.is("numpy._core.numeric", "_frombuffer")
+        {
             return self.frombuffer(key, args);
         }
-        Err(self.bad(key, format!("expected a numpy array, found a {} object", Self::class_of(func, args))))
+        Err(self.bad(
+            key,
+            format!("expected a numpy array, found a {} object", Self::class_of(func, args)),
+        ))
     }
 
     /// The dimensions in a shape tuple.
@@ -737,7 +815,9 @@ impl PklSource {
             return Err(bad("_frombuffer needs 4 arguments"));
         };
         let Value::Bytes(raw) = buf else {
-            return Err(bad("the buffer is not a byte string (out-of-band buffers are not supported)"));
+            return Err(bad(
+                "the buffer is not a byte string (out-of-band buffers are not supported)",
+            ));
         };
         let descr = self.dtype_descr(dtype).ok_or_else(|| bad("the dtype is not a numpy.dtype"))?;
         let shape = self.shape_of(shape).ok_or_else(|| bad("the shape is not a tuple of sizes"))?;
@@ -758,8 +838,10 @@ impl PklSource {
             4 => st,
             n => return Err(bad(&format!("the state has {n} items, expected 4 or 5"))),
         };
-        let shape = self.shape_of(&st[0]).ok_or_else(|| bad("the shape is not a tuple of sizes"))?;
-        let descr = self.dtype_descr(&st[1]).ok_or_else(|| bad("the dtype is not a numpy.dtype"))?;
+        let shape =
+            self.shape_of(&st[0]).ok_or_else(|| bad("the shape is not a tuple of sizes"))?;
+        let descr =
+            self.dtype_descr(&st[1]).ok_or_else(|| bad("the dtype is not a numpy.dtype"))?;
         let fortran = match st[2] {
             Value::Bool(b) => b,
             Value::Int(n) => n != 0,
@@ -774,9 +856,11 @@ impl PklSource {
             }
             v @ Value::Ref(_) => match self.obj(v) {
                 Some(Obj::Call { func, args, .. })
-                    if (func.is("_codecs", "encode") || func.is("codecs", "encode")) && !args.is_empty() =>
+                    if (func.is("_codecs", "encode") || func.is("codecs", "encode"))
+                        && !args.is_empty() =>
                 {
-                    let enc = args.get(1).and_then(Value::text).unwrap_or("utf-8").to_ascii_lowercase();
+                    let enc =
+                        args.get(1).and_then(Value::text).unwrap_or("utf-8").to_ascii_lowercase();
                     let text = match &args[0] {
                         Value::Str(s) => s,
                         _ => return Err(bad("encoded data is not text")),
@@ -787,7 +871,11 @@ impl PklSource {
                     owned = latin1(text).ok_or_else(|| bad("the data string is not latin-1"))?;
                     &owned
                 }
-                Some(Obj::List(_)) => return Err(self.bad(key, format!("is an object array ('{descr}'); expected numbers"))),
+                Some(Obj::List(_)) => {
+                    return Err(
+                        self.bad(key, format!("is an object array ('{descr}'); expected numbers"))
+                    )
+                }
                 _ => return Err(bad("the data is not a byte string")),
             },
             _ => return Err(bad("the data is not a byte string")),
@@ -801,14 +889,22 @@ impl PklSource {
         let Some(Obj::Call { func, args, state, .. }) = self.obj(v) else {
             return None;
         };
-        if !(func.is("numpy", "dtype") || func.is("numpy.core.multiarray", "dtype") || func.is("numpy._core.multiarray", "dtype")) {
+        if !(func.is("numpy", "dtype")
+            || func.is("numpy.core.multiarray", "dtype")
+            || func.is("numpy._core.multiarray", "dtype"))
+        {
             return None;
         }
         let code = args.first()?.text()?;
         if code.starts_with(['<', '>', '|', '=']) {
             return Some(code.to_string());
         }
-        let order = state.as_ref().and_then(|s| self.tuple(s)).and_then(|t| t.get(1)).and_then(Value::text).unwrap_or("|");
+        let order = state
+            .as_ref()
+            .and_then(|s| self.tuple(s))
+            .and_then(|t| t.get(1))
+            .and_then(Value::text)
+            .unwrap_or("|");
         Some(format!("{order}{code}"))
     }
 
@@ -819,17 +915,34 @@ impl PklSource {
         let csc = match &*class.name {
             "csc_matrix" | "csc_array" => true,
             "csr_matrix" | "csr_array" => false,
-            other => return Err(self.bad(key, format!("sparse format {other} is not supported (expected csc or csr)"))),
+            other => {
+                return Err(self.bad(
+                    key,
+                    format!("sparse format {other} is not supported (expected csc or csr)"),
+                ))
+            }
         };
-        let field = |name: &str| self.dict_get(state, name).ok_or_else(|| bad(format!("no `{name}` in its state")));
-        let shape_v = self.dict_get(state, "_shape").or_else(|| self.dict_get(state, "shape")).ok_or_else(|| bad("no `_shape` in its state".into()))?;
+        let field = |name: &str| {
+            self.dict_get(state, name).ok_or_else(|| bad(format!("no `{name}` in its state")))
+        };
+        let shape_v = self
+            .dict_get(state, "_shape")
+            .or_else(|| self.dict_get(state, "shape"))
+            .ok_or_else(|| bad("no `_shape` in its state".into()))?;
         let dims = self
             .tuple(shape_v)
             .filter(|t| t.len() == 2)
-            .and_then(|t| t.iter().map(|d| if let Value::Int(n) = d { usize::try_from(*n).ok() } else { None }).collect::<Option<Vec<_>>>())
+            .and_then(|t| {
+                t.iter()
+                    .map(|d| if let Value::Int(n) = d { usize::try_from(*n).ok() } else { None })
+                    .collect::<Option<Vec<_>>>()
+            })
             .ok_or_else(|| bad("`_shape` is not a pair of sizes".into()))?;
         let (rows, cols) = (dims[0], dims[1]);
-        let total = rows.checked_mul(cols).filter(|&n| n <= MAX_DENSE_ELEMS).ok_or_else(|| bad(format!("shape ({rows}, {cols}) is too large to densify")))?;
+        let total = rows
+            .checked_mul(cols)
+            .filter(|&n| n <= MAX_DENSE_ELEMS)
+            .ok_or_else(|| bad(format!("shape ({rows}, {cols}) is too large to densify")))?;
         let data = self.ndarray_field(key, field("data")?)?;
         let indices = self.ndarray_field(key, field("indices")?)?;
         let indptr = self.ndarray_field(key, field("indptr")?)?;
@@ -857,19 +970,28 @@ impl PklSource {
                 return Err(bad(format!("indptr[{j}..{}] = {a}..{b} is not a valid range", j + 1)));
             }
             for k in a as usize..b as usize {
-                let i = usize::try_from(indices[k]).ok().filter(|&i| i < minor).ok_or_else(|| bad(format!("index {} out of range", indices[k])))?;
+                let i = usize::try_from(indices[k])
+                    .ok()
+                    .filter(|&i| i < minor)
+                    .ok_or_else(|| bad(format!("index {} out of range", indices[k])))?;
                 let at = if csc { i * cols + j } else { j * cols + i };
                 dense[at] += values[k];
             }
         }
-        Ok(RawArray { shape: vec![rows, cols], elems: Elems::Float(dense), dtype: format!("{} (scipy {})", data.dtype, class.name) })
+        Ok(RawArray {
+            shape: vec![rows, cols],
+            elems: Elems::Float(dense),
+            dtype: format!("{} (scipy {})", data.dtype, class.name),
+        })
     }
 
     /// A plain numpy array inside another object (the parts of a sparse matrix).
     fn ndarray_field(&self, key: &str, v: &Value) -> Result<RawArray> {
         let a = self.plain_array(key, v)?;
         if a.shape.len() != 1 || a.elems.len() != a.shape[0] {
-            return Err(self.bad(key, format!("sparse matrix part has shape {:?}, expected 1-D", a.shape)));
+            return Err(
+                self.bad(key, format!("sparse matrix part has shape {:?}, expected 1-D", a.shape))
+            );
         }
         Ok(a)
     }
@@ -877,12 +999,9 @@ impl PklSource {
 
 impl ArraySource for PklSource {
     fn take(&mut self, key: &str) -> Result<RawArray> {
-        let v = self
-            .root
-            .iter()
-            .find(|(k, _)| k.text() == Some(key))
-            .map(|(_, v)| v)
-            .ok_or_else(|| SmplError::MissingKey { path: self.path.clone(), key: key.to_string() })?;
+        let v = self.root.iter().find(|(k, _)| k.text() == Some(key)).map(|(_, v)| v).ok_or_else(
+            || SmplError::MissingKey { path: self.path.clone(), key: key.to_string() },
+        )?;
         self.to_array(key, v)
     }
 }
@@ -892,7 +1011,14 @@ mod tests {
     use super::*;
 
     fn run(bytes: &[u8]) -> PResult<(Value, Vec<Obj>)> {
-        let mut m = Machine { data: bytes, pos: 0, stack: Vec::new(), marks: Vec::new(), memo: HashMap::new(), arena: Vec::new() };
+        let mut m = Machine {
+            data: bytes,
+            pos: 0,
+            stack: Vec::new(),
+            marks: Vec::new(),
+            memo: HashMap::new(),
+            arena: Vec::new(),
+        };
         let v = m.run()?;
         Ok((v, m.arena))
     }
@@ -921,7 +1047,18 @@ mod tests {
         assert!(matches!(v, Value::Int(32767)));
         let (v, _) = run(b"\x80\x02\x8a\x01\xff.").unwrap();
         assert!(matches!(v, Value::Int(-1)));
-        for bad in [&b""[..], b"\x80", b"\x80\x02", b"0.", b"a.", b"h\x05.", b"\x80\x02X\xff\xff\xff\xff", b"t.", b"\xfe", b"K\x01K\x02R."] {
+        for bad in [
+            &b""[..],
+            b"\x80",
+            b"\x80\x02",
+            b"0.",
+            b"a.",
+            b"h\x05.",
+            b"\x80\x02X\xff\xff\xff\xff",
+            b"t.",
+            b"\xfe",
+            b"K\x01K\x02R.",
+        ] {
             assert!(run(bad).is_err(), "{bad:?}");
         }
     }
@@ -933,9 +1070,7 @@ mod tests {
         for _ in 0..200_000 {
             p.extend_from_slice(b"]\x94");
         }
-        for _ in 0..200_000 {
-            p.push(b'a');
-        }
+        p.extend(std::iter::repeat_n(b'a', 200_000));
         p.push(b'.');
         let (v, arena) = run(&p).unwrap();
         assert!(matches!(v, Value::Ref(0)));
