@@ -51,7 +51,12 @@ impl Crop {
 
     /// The square crop around an axis-aligned box `[min, max]` (full-image pixels, inclusive
     /// pixel centres), its side being the longer box side times `scale` (e.g. 1.2 for a margin).
-    pub fn around_box(min: [f32; 2], max: [f32; 2], scale: f32, size: u32) -> Result<Self, CropError> {
+    pub fn around_box(
+        min: [f32; 2],
+        max: [f32; 2],
+        scale: f32,
+        size: u32,
+    ) -> Result<Self, CropError> {
         let centre = [0.5 * (min[0] + max[0]), 0.5 * (min[1] + max[1])];
         // Pixel centres min..=max span (max - min + 1) pixels.
         let side = ((max[0] - min[0]).max(max[1] - min[1]) + 1.0) * scale;

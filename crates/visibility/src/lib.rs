@@ -1,6 +1,43 @@
-//! Ray-cast visibility (skeleton; filled by issue 3).
+//! Ray-cast visibility and rendering with an obvhs BVH.
 //!
-//! This crate will hold an obvhs BVH over a triangle mesh, the paper's facet / vertex
-//! visibility test (a ray from the camera centre through each facet centroid) batched over
-//! frames, and per-pixel rendering of face id, depth and barycentric coordinates. Nothing is
-//! implemented yet.
+//! The camera sits at the origin looking down +z with OpenCV axes (x right, y down); meshes are
+//! given in that camera frame (e.g. `Camera::to_camera` of the camera crate applied to the SMPL
+//! vertices). [`MeshBvh`] holds an obvhs BVH2 (PLOC build) over the triangles; per frame it is
+//! refitted or rebuilt ([`UpdatePolicy`]). On it:
+//! - [`MeshBvh::facet_visibility`]: the paper's facet visibility (a ray from the camera centre
+//!   through each facet centroid), in a robust, documented form; [`vertex_visibility`] derives
+//!   the vertices of visible facets; [`visibility_batch`] runs a batch of frames in parallel;
+//! - [`MeshBvh::render`]: per-pixel face id, depth and barycentrics ([`Render`]), from which RGB,
+//!   masks, part labels and exact optical flow follow ([`Render::interpolate`]).
+//!
+//! The module [`brute`] is the brute-force f64 reference both are tested against;
+//! [`shapes`] makes procedural test meshes.
+//!
+//! ```
+//! use mocap_visibility::{shapes, vertex_visibility, Intrinsics, MeshBvh, DEFAULT_EPS, NO_FACE};
+//!
+//! let mesh = shapes::capsule_body(3.0, 1);
+//! let bvh = MeshBvh::build(&mesh.vertices, &mesh.faces).unwrap();
+//! let mut facets = vec![false; mesh.faces.len()];
+//! bvh.facet_visibility(DEFAULT_EPS, &mut facets).unwrap();
+//! let mut verts = vec![false; mesh.vertices.len()];
+//! vertex_visibility(&mesh.faces, &facets, &mut verts).unwrap();
+//! let seen = facets.iter().filter(|&&v| v).count();
+//! assert!(seen > 0 && seen < mesh.faces.len());
+//!
+//! let img = bvh.render(&Intrinsics::new(200.0, [31.5, 31.5], 64, 64)).unwrap();
+//! assert_ne!(img.face[32 * 64 + 32], NO_FACE); // the torso is in the middle
+//! assert!((img.depth[32 * 64 + 32] - 2.84).abs() < 0.05);
+//! ```
+
+pub mod brute;
+mod error;
+mod mesh;
+mod render;
+pub mod shapes;
+mod visibility;
+
+pub use error::{Result, VisibilityError};
+pub use mesh::{MeshBvh, UpdatePolicy, NO_FACE};
+pub use render::{Intrinsics, Render};
+pub use visibility::{vertex_visibility, visibility_batch, BatchOptions, Visibility, DEFAULT_EPS};

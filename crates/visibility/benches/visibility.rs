@@ -1,0 +1,2 @@
+//! Visibility benchmarks (filled in next).
+fn main() {}

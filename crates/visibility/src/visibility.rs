@@ -1,0 +1,247 @@
+//! Facet and vertex visibility from the camera centre (the paper's ray-casting rule, robust form).
+
+use glam::Vec3A;
+use rayon::prelude::*;
+
+use crate::error::{Result, VisibilityError};
+use crate::mesh::{check_faces, MeshBvh, UpdatePolicy};
+
+/// The default relative tolerance of the visibility rule (see [`MeshBvh::facet_visibility`]).
+pub const DEFAULT_EPS: f32 = 1e-5;
+
+/// Rays per parallel task inside one frame.
+const RAYS_PER_TASK: usize = 2048;
+
+pub(crate) fn check_eps(eps: f32) -> Result<()> {
+    if !(eps.is_finite() && (0.0..1.0).contains(&eps)) {
+        return Err(VisibilityError::BadSetting {
+            setting: "eps",
+            value: eps as f64,
+            expected: "a finite tolerance in [0, 1) (default 1e-5)",
+        });
+    }
+    Ok(())
+}
+
+impl MeshBvh {
+    /// Facet visibility from the camera centre (the origin), written to `out[face]`.
+    ///
+    /// **Rule.** Facet `f` with centroid `c` is visible when nothing is hit on the segment from
+    /// the camera to `c`, excluding its last `eps` fraction: no triangle intersects
+    /// `t c` for `t` in `[0, 1 - eps]` (occlusion ray with early exit). This is the paper's rule
+    /// ("the closest hit of the ray through the centroid is the facet itself") made robust:
+    /// - *adjacent-facet ties*: a neighbour that shares an edge or vertex with `f` can only meet
+    ///   the segment at its end `c` (t = 1) or, when the ray grazes the shared edge, within
+    ///   `eps` of it; both are excluded, so `f` is not hidden by its own neighbourhood. The hit
+    ///   test is edge-inclusive, so rays through shared edges of *other* facets never slip
+    ///   through a crack.
+    /// - *grazing facets* (camera in or near the facet's plane): the strict rule may or may not
+    ///   hit `f` itself (determinant near 0); this rule does not need to hit `f`, so an
+    ///   edge-on facet is visible when its centroid is unoccluded.
+    /// - *degenerate facets* (zero area, or centroid at the camera) are never visible and never
+    ///   occlude.
+    ///
+    /// Camera inside the mesh, points behind the camera: the rule applies unchanged (visibility
+    /// is geometric, not limited to the image frustum). Rays run in BVH order (spatially
+    /// coherent) and in parallel (rayon) over chunks of facets.
+    pub fn facet_visibility(&self, eps: f32, out: &mut [bool]) -> Result<()> {
+        self.check_out(out.len())?;
+        check_eps(eps)?;
+        let tmax = 1.0 - eps;
+        let mut by_slot = vec![false; self.tris.len()];
+        by_slot.par_chunks_mut(RAYS_PER_TASK).enumerate().for_each(|(k, chunk)| {
+            let base = k * RAYS_PER_TASK;
+            for (j, o) in chunk.iter_mut().enumerate() {
+                *o = self.slot_visible(base + j, tmax);
+            }
+        });
+        for (slot, &v) in by_slot.iter().enumerate() {
+            out[self.slot_face[slot] as usize] = v;
+        }
+        Ok(())
+    }
+
+    /// [`MeshBvh::facet_visibility`] on the calling thread only (no rayon), for callers that
+    /// already parallelise over frames.
+    pub fn facet_visibility_serial(&self, eps: f32, out: &mut [bool]) -> Result<()> {
+        self.check_out(out.len())?;
+        check_eps(eps)?;
+        let tmax = 1.0 - eps;
+        for slot in 0..self.tris.len() {
+            out[self.slot_face[slot] as usize] = self.slot_visible(slot, tmax);
+        }
+        Ok(())
+    }
+
+    fn check_out(&self, len: usize) -> Result<()> {
+        if len != self.faces.len() {
+            return Err(VisibilityError::LengthMismatch {
+                argument: "out",
+                expected: self.faces.len(),
+                got: len,
+            });
+        }
+        Ok(())
+    }
+
+    #[inline]
+    fn slot_visible(&self, slot: usize, tmax: f32) -> bool {
+        let t = &self.tris[slot];
+        let c = t.centroid();
+        if t.is_degenerate() || c == Vec3A::ZERO {
+            return false;
+        }
+        self.segment_is_free_v(Vec3A::ZERO, c, 0.0, tmax)
+    }
+
+    /// The paper's strict form, for comparison with other ray casters: per facet, the closest
+    /// hit (face id, or [`crate::NO_FACE`], and `t`) of the ray from the camera through its
+    /// centroid (direction = centroid, so the facet itself is at `t = 1`).
+    pub fn facet_closest_hits(&self, ids: &mut [u32], ts: &mut [f32]) -> Result<()> {
+        self.check_out(ids.len())?;
+        if ts.len() != ids.len() {
+            return Err(VisibilityError::LengthMismatch {
+                argument: "ts",
+                expected: ids.len(),
+                got: ts.len(),
+            });
+        }
+        let n = self.tris.len();
+        let mut by_slot = vec![(crate::NO_FACE, f32::INFINITY); n];
+        by_slot.par_chunks_mut(RAYS_PER_TASK).enumerate().for_each(|(k, chunk)| {
+            for (j, o) in chunk.iter_mut().enumerate() {
+                let c = self.tris[k * RAYS_PER_TASK + j].centroid();
+                if c != Vec3A::ZERO {
+                    if let Some((f, t, _)) = self.closest_hit_v(Vec3A::ZERO, c, 0.0, f32::INFINITY)
+                    {
+                        *o = (f, t);
+                    }
+                }
+            }
+        });
+        for (slot, &(f, t)) in by_slot.iter().enumerate() {
+            let face = self.slot_face[slot] as usize;
+            ids[face] = f;
+            ts[face] = t;
+        }
+        Ok(())
+    }
+
+    /// The facet centroids (camera frame) in face order.
+    pub fn centroids(&self) -> Vec<[f32; 3]> {
+        let mut c = vec![[0.0; 3]; self.faces.len()];
+        for (t, &f) in self.tris.iter().zip(&self.slot_face) {
+            c[f as usize] = t.centroid().to_array();
+        }
+        c
+    }
+}
+
+/// Vertex visibility: a vertex is visible when at least one facet using it is visible.
+/// `out` (length = number of vertices) is overwritten.
+pub fn vertex_visibility(
+    faces: &[[u32; 3]],
+    facet_visible: &[bool],
+    out: &mut [bool],
+) -> Result<()> {
+    if facet_visible.len() != faces.len() {
+        return Err(VisibilityError::LengthMismatch {
+            argument: "facet_visible",
+            expected: faces.len(),
+            got: facet_visible.len(),
+        });
+    }
+    check_faces(faces, out.len())?;
+    out.iter_mut().for_each(|o| *o = false);
+    for (f, &v) in faces.iter().zip(facet_visible) {
+        if v {
+            for &i in f {
+                out[i as usize] = true;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Facet and vertex visibility of one frame.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Visibility {
+    /// Per facet (face order).
+    pub facets: Vec<bool>,
+    /// Per vertex.
+    pub vertices: Vec<bool>,
+}
+
+/// Settings of [`visibility_batch`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BatchOptions {
+    /// Tolerance of the rule (see [`MeshBvh::facet_visibility`]); default [`DEFAULT_EPS`].
+    pub eps: f32,
+    /// How consecutive frames of one worker reuse the tree; default [`UpdatePolicy::default`].
+    pub policy: UpdatePolicy,
+}
+
+impl Default for BatchOptions {
+    fn default() -> Self {
+        Self { eps: DEFAULT_EPS, policy: UpdatePolicy::default() }
+    }
+}
+
+/// Facet and vertex visibility of a batch of frames of one mesh (camera frame, camera at the
+/// origin): `frames[b]` holds frame `b`'s vertices. Frames are split into contiguous runs, one
+/// per rayon task; a task builds the BVH for its first frame and updates it (refit or rebuild
+/// per `options.policy`) for the following, nearby frames. A single frame parallelises over
+/// rays instead.
+pub fn visibility_batch(
+    frames: &[&[[f32; 3]]],
+    faces: &[[u32; 3]],
+    options: &BatchOptions,
+) -> Result<Vec<Visibility>> {
+    check_eps(options.eps)?;
+    let Some(first) = frames.first() else { return Ok(Vec::new()) };
+    let nv = first.len();
+    check_faces(faces, nv)?;
+    for f in frames.iter() {
+        if f.len() != nv {
+            return Err(VisibilityError::LengthMismatch {
+                argument: "frames[b]",
+                expected: nv,
+                got: f.len(),
+            });
+        }
+    }
+    let run = |vis: &mut [Visibility], frames: &[&[[f32; 3]]], parallel_rays: bool| -> Result<()> {
+        let mut bvh: Option<MeshBvh> = None;
+        for (v, verts) in vis.iter_mut().zip(frames) {
+            match &mut bvh {
+                None => bvh = Some(MeshBvh::build(verts, faces)?),
+                Some(b) => {
+                    b.update(verts, options.policy)?;
+                }
+            }
+            let b = bvh.as_ref().ok_or(VisibilityError::BadSetting {
+                setting: "frames",
+                value: 0.0,
+                expected: "internal: BVH missing",
+            })?;
+            v.facets.resize(faces.len(), false);
+            v.vertices.resize(nv, false);
+            if parallel_rays {
+                b.facet_visibility(options.eps, &mut v.facets)?;
+            } else {
+                b.facet_visibility_serial(options.eps, &mut v.facets)?;
+            }
+            vertex_visibility(faces, &v.facets, &mut v.vertices)?;
+        }
+        Ok(())
+    };
+    let mut out = vec![Visibility::default(); frames.len()];
+    let threads = rayon::current_num_threads().max(1);
+    if frames.len() == 1 || threads == 1 {
+        run(&mut out, frames, frames.len() == 1)?;
+        return Ok(out);
+    }
+    let per = frames.len().div_ceil(threads);
+    out.par_chunks_mut(per).zip(frames.par_chunks(per)).try_for_each(|(v, f)| run(v, f, false))?;
+    Ok(out)
+}
