@@ -1,5 +1,7 @@
 //! Every camera gradient against central finite differences of the f64 projection.
 
+#![allow(clippy::unwrap_used)]
+
 use mocap_camera::{Camera, CameraParams, Projection};
 
 fn lcg(seed: &mut u64) -> f64 {
@@ -15,13 +17,10 @@ fn loss(cam: &Camera, pts: &[[f64; 3]], w: &[[f64; 2]]) -> f64 {
     uv.iter().zip(w).map(|(a, b)| a[0] * b[0] + a[1] * b[1]).sum()
 }
 
-/// Perturbs one camera parameter (index 0..7: a, b, c, tx, ty, depth, focal) by `h`.
-/// The camera stores f32, so the finite difference perturbs a camera built from f64 values via
-/// an f64 loss with the parameter as an explicit offset.
+/// The loss with camera parameter `k` (0..7: a, b, c, tx, ty, depth, focal) shifted by `h`,
+/// evaluated in f64 by an independent implementation of the projection formula (the camera
+/// stores f32, which would round a small `h` away).
 fn loss_at(cam: &Camera, k: usize, h: f64, pts: &[[f64; 3]], w: &[[f64; 2]]) -> f64 {
-    // Build the f64 loss by shifting the parameter; f32 storage would round h away, so shift in
-    // f64 through the points instead where possible, else use the generic path with a scaled
-    // camera. Simplest exact route: evaluate the projection in f64 by hand.
     let p = &cam.params;
     let mut v = [
         p.angles[0] as f64,

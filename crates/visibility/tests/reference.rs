@@ -1,5 +1,8 @@
 //! The BVH paths against the brute-force f64 reference, and the edge cases.
 
+// Per-pixel index loops compare several parallel buffers.
+#![allow(clippy::needless_range_loop)]
+
 use mocap_visibility::brute::{
     brute_force_closest_hit, brute_force_facet_visibility, brute_force_facet_visibility_strict,
     brute_force_render,
