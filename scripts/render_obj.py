@@ -41,7 +41,15 @@ def draw(ax, v, f, view, box=None):
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-20
     light = np.array([0.3, 0.5, 0.8]); light /= np.linalg.norm(light)
-    shade = np.clip(n @ light, 0, 1) * 0.75 + 0.25
+    # Shade with the mean of the three vertex normals (smooth look); the face normal decides
+    # front/back facing.
+    vn = np.zeros_like(p)
+    for c in range(3):
+        np.add.at(vn, f[:, c], n)
+    vn /= np.linalg.norm(vn, axis=1, keepdims=True) + 1e-20
+    fn = vn[f].mean(axis=1)
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True) + 1e-20
+    shade = np.clip(fn @ light, 0, 1) * 0.75 + 0.25
     front = n[:, 2] > 0
     order = np.argsort(tri[:, :, 2].mean(axis=1))
     # Back faces are dark red: they are hidden on a closed outward-oriented mesh, and show

@@ -64,7 +64,9 @@ fn write_obj(path: &Path, vertices: &[f32], faces: &[[u32; 3]]) -> std::io::Resu
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out: PathBuf = std::env::args().nth(1).unwrap_or_else(|| "out/pose_builtin".into()).into();
     std::fs::create_dir_all(&out)?;
+    let start = std::time::Instant::now();
     let model = BodyModel::builtin();
+    println!("generated the built-in model in {:.0} ms", start.elapsed().as_secs_f64() * 1e3);
     let nb = model.num_betas();
     let mut ws = Workspace::new();
     let npz = out.join("builtin_model.npz");

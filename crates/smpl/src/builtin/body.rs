@@ -137,9 +137,9 @@ impl BodySdf {
         // (shape, blend radius, mirrored pair?)
         let parts: Vec<(Shape, f64, bool)> = vec![
             // torso
-            (Ellipsoid([0.0, -0.262, 0.0], [0.158, 0.105, 0.112]), 0.0, false),
+            (Ellipsoid([0.0, -0.262, 0.0], [0.164, 0.105, 0.112]), 0.0, false),
             (Ellipsoid([0.066, -0.305, -0.045], [0.082, 0.092, 0.075]), 0.04, true),
-            (Ellipsoid([0.0, -0.105, 0.012], [0.135, 0.150, 0.102]), 0.06, false),
+            (Ellipsoid([0.0, -0.105, 0.012], [0.140, 0.150, 0.102]), 0.06, false),
             (Ellipsoid([0.0, 0.075, 0.0], [0.150, 0.160, 0.104]), 0.06, false),
             (Ellipsoid([0.0, 0.198, -0.012], [0.172, 0.080, 0.092]), 0.05, false),
             (Ellipsoid([0.072, 0.152, 0.040], [0.072, 0.060, 0.058]), 0.03, true),
@@ -169,9 +169,9 @@ impl BodySdf {
             (Cone([0.746, 0.229, -0.054], [0.834, 0.224, -0.056], 0.0105, 0.0088), 0.01, true),
             (Cone([0.742, 0.228, -0.072], [0.814, 0.223, -0.076], 0.0095, 0.008), 0.01, true),
             // legs
-            (Cone([0.076, -0.300, 0.018], [0.104, -0.699, 0.030], 0.090, 0.056), 0.05, true),
-            (Ellipsoid([0.088, -0.455, 0.028], [0.076, 0.170, 0.082]), 0.04, true),
-            (Ellipsoid([0.104, -0.700, 0.040], [0.050, 0.058, 0.054]), 0.03, true),
+            (Cone([0.076, -0.300, 0.018], [0.104, -0.699, 0.030], 0.092, 0.058), 0.05, true),
+            (Ellipsoid([0.097, -0.470, 0.026], [0.072, 0.185, 0.086]), 0.025, true),
+            (Ellipsoid([0.104, -0.700, 0.038], [0.047, 0.052, 0.052]), 0.03, true),
             (Cone([0.104, -0.699, 0.030], [0.090, -1.080, -0.016], 0.052, 0.034), 0.03, true),
             (Ellipsoid([0.101, -0.830, -0.026], [0.049, 0.120, 0.052]), 0.03, true),
             (Ellipsoid([0.090, -1.093, -0.016], [0.036, 0.036, 0.040]), 0.02, true),
@@ -209,28 +209,24 @@ impl BodySdf {
         -smin(-d, -plane, 0.008)
     }
 
-    /// Gradient by central differences.
-    pub(crate) fn grad(&self, p: V3) -> V3 {
-        let e = 1e-5;
-        let mut g = [0.0; 3];
-        for (i, gi) in g.iter_mut().enumerate() {
+    /// Gradient by forward differences from the known value `f = eval(p)`.
+    fn grad_at(&self, p: V3, f: f64) -> V3 {
+        let e = 1e-6;
+        std::array::from_fn(|i| {
             let mut a = p;
-            let mut b = p;
             a[i] += e;
-            b[i] -= e;
-            *gi = (self.eval(a) - self.eval(b)) / (2.0 * e);
-        }
-        g
+            (self.eval(a) - f) / e
+        })
     }
 
     /// Moves `p` onto the surface by a few Newton steps along the gradient.
     pub(crate) fn project(&self, mut p: V3) -> V3 {
-        for _ in 0..4 {
+        for _ in 0..3 {
             let f = self.eval(p);
             if f.abs() < 1e-7 {
                 break;
             }
-            let g = self.grad(p);
+            let g = self.grad_at(p, f);
             let g2 = dot(g, g);
             if g2 < 1e-12 {
                 break;

@@ -6,7 +6,7 @@
 use super::body::{sizing, BodySdf};
 use super::math::{add, dot, lerp, norm, normalize, scale, sub, tri_normal, V3};
 use std::cmp::Reverse;
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::HashMap;
 
 /// A triangle mesh (counter-clockwise faces seen from outside).
 #[derive(Clone, Debug, Default)]
@@ -26,7 +26,8 @@ pub(crate) fn marching_tetrahedra(sdf: &BodySdf, lo: V3, hi: V3, h: f64) -> Mesh
     // Centre the grid on x = 0 so the sampling is mirror-symmetric.
     let x0 = -((n[0] - 1) as f64) * h * 0.5;
     let origin = [x0, lo[1], lo[2]];
-    let point = |i: usize, j: usize, k: usize| add(origin, [i as f64 * h, j as f64 * h, k as f64 * h]);
+    let point =
+        |i: usize, j: usize, k: usize| add(origin, [i as f64 * h, j as f64 * h, k as f64 * h]);
     let idx = |i: usize, j: usize, k: usize| i + n[0] * (j + n[1] * k);
     let values = sample_grid(sdf, origin, n, h);
 
@@ -77,11 +78,14 @@ pub(crate) fn marching_tetrahedra(sdf: &BodySdf, lo: V3, hi: V3, h: f64) -> Mesh
                     };
                     let cin = ins.iter().fold([0.0; 3], |s, &a| add(s, pos(g[a])));
                     let cout = outs.iter().fold([0.0; 3], |s, &a| add(s, pos(g[a])));
-                    let outward =
-                        sub(scale(cout, 1.0 / outs.len() as f64), scale(cin, 1.0 / ins.len() as f64));
+                    let outward = sub(
+                        scale(cout, 1.0 / outs.len() as f64),
+                        scale(cin, 1.0 / ins.len() as f64),
+                    );
                     let mut tris: Vec<[u32; 3]> = Vec::with_capacity(2);
                     if ins.len() == 1 || outs.len() == 1 {
-                        let (apex, others) = if ins.len() == 1 { (ins[0], &outs) } else { (outs[0], &ins) };
+                        let (apex, others) =
+                            if ins.len() == 1 { (ins[0], &outs) } else { (outs[0], &ins) };
                         let t = [
                             vert(apex, others[0], &mut mesh),
                             vert(apex, others[1], &mut mesh),
@@ -115,36 +119,54 @@ pub(crate) fn marching_tetrahedra(sdf: &BodySdf, lo: V3, hi: V3, h: f64) -> Mesh
     mesh
 }
 
-/// Grid values, computed exactly only near the surface: a coarse pass at four times the spacing
-/// decides which blocks the surface can cross (the field is close to a distance).
+/// Grid values, computed exactly only near the surface: a coarse pass at `B` times the
+/// spacing decides which blocks the surface can cross (the field is close to a distance, so a
+/// block whose centre is farther than its half-diagonal, with a safety factor, is uncrossed and
+/// takes the centre's value). Slabs of blocks run in parallel; every value is computed
+/// independently, so the result does not depend on the thread count.
 fn sample_grid(sdf: &BodySdf, origin: V3, n: [usize; 3], h: f64) -> Vec<f64> {
+    use rayon::prelude::*;
     const B: usize = 4;
     let nb = [(n[0] - 1) / B + 1, (n[1] - 1) / B + 1, (n[2] - 1) / B + 1];
-    let far = 2.5 * B as f64 * h;
-    let mut values = vec![0.0f64; n[0] * n[1] * n[2]];
-    for bk in 0..nb[2] {
-        for bj in 0..nb[1] {
-            for bi in 0..nb[0] {
-                let c = add(
-                    origin,
-                    [(bi * B) as f64 * h + 0.5 * B as f64 * h, (bj * B) as f64 * h + 0.5 * B as f64 * h, (bk * B) as f64 * h + 0.5 * B as f64 * h],
-                );
-                let dc = sdf.eval(c);
-                let exact = dc.abs() < far;
-                for k in bk * B..((bk + 1) * B + 1).min(n[2]) {
-                    for j in bj * B..((bj + 1) * B + 1).min(n[1]) {
-                        for i in bi * B..((bi + 1) * B + 1).min(n[0]) {
-                            let id = i + n[0] * (j + n[1] * k);
-                            if exact {
-                                let p = add(origin, [i as f64 * h, j as f64 * h, k as f64 * h]);
-                                values[id] = sdf.eval(p);
-                            } else if values[id] == 0.0 {
-                                values[id] = dc;
+    let far = 1.8 * (B as f64 * 0.5 * 3f64.sqrt() * h) + h;
+    let half = 0.5 * B as f64 * h;
+    let slabs: Vec<Vec<(usize, f64, bool)>> = (0..nb[2])
+        .into_par_iter()
+        .map(|bk| {
+            let mut out = Vec::new();
+            for bj in 0..nb[1] {
+                for bi in 0..nb[0] {
+                    let c = add(origin, [(bi * B) as f64 * h + half, (bj * B) as f64 * h + half, (bk * B) as f64 * h + half]);
+                    let dc = sdf.eval(c);
+                    let exact = dc.abs() < far;
+                    for k in bk * B..((bk + 1) * B + 1).min(n[2]) {
+                        for j in bj * B..((bj + 1) * B + 1).min(n[1]) {
+                            for i in bi * B..((bi + 1) * B + 1).min(n[0]) {
+                                let id = i + n[0] * (j + n[1] * k);
+                                let value = if exact {
+                                    sdf.eval(add(origin, [i as f64 * h, j as f64 * h, k as f64 * h]))
+                                } else {
+                                    dc
+                                };
+                                out.push((id, value, exact));
                             }
                         }
                     }
                 }
             }
+            out
+        })
+        .collect();
+    // Points on shared block faces are written by both blocks: exact values win, otherwise
+    // the first block's value stays (both have the point's sign, the surface does not cross).
+    let mut values = vec![f64::NAN; n[0] * n[1] * n[2]];
+    let mut is_exact = vec![false; values.len()];
+    for (id, v, exact) in slabs.into_iter().flatten() {
+        if exact && !is_exact[id] {
+            values[id] = v;
+            is_exact[id] = true;
+        } else if !is_exact[id] && values[id].is_nan() {
+            values[id] = v;
         }
     }
     for v in &mut values {
@@ -207,19 +229,18 @@ fn compact(verts: &[V3], faces: &[[u32; 3]], alive: Option<&[bool]>) -> Mesh {
 }
 
 /// Edge-collapse decimation state.
-struct Decimator<'a> {
-    sdf: &'a BodySdf,
+struct Decimator {
     pos: Vec<V3>,
     faces: Vec<[u32; 3]>,
     face_alive: Vec<bool>,
     vf: Vec<Vec<u32>>,
     alive: Vec<bool>,
-    version: Vec<u32>,
-    heap: BinaryHeap<Reverse<(u64, u32, u32, u32, u32)>>,
+    buf_a: Vec<u32>,
+    buf_b: Vec<u32>,
 }
 
-impl<'a> Decimator<'a> {
-    fn new(mesh: &Mesh, sdf: &'a BodySdf) -> Self {
+impl Decimator {
+    fn new(mesh: &Mesh) -> Self {
         let nv = mesh.verts.len();
         let mut vf = vec![Vec::new(); nv];
         for (fi, f) in mesh.faces.iter().enumerate() {
@@ -228,14 +249,13 @@ impl<'a> Decimator<'a> {
             }
         }
         Self {
-            sdf,
             pos: mesh.verts.clone(),
             faces: mesh.faces.clone(),
             face_alive: vec![true; mesh.faces.len()],
             vf,
             alive: vec![true; nv],
-            version: vec![0; nv],
-            heap: BinaryHeap::new(),
+            buf_a: Vec::new(),
+            buf_b: Vec::new(),
         }
     }
 
@@ -245,8 +265,8 @@ impl<'a> Decimator<'a> {
         len.to_bits()
     }
 
-    fn neighbours(&self, v: u32) -> Vec<u32> {
-        let mut out = Vec::new();
+    fn neighbours_into(&self, v: u32, out: &mut Vec<u32>) {
+        out.clear();
         for &fi in &self.vf[v as usize] {
             for &w in &self.faces[fi as usize] {
                 if w != v {
@@ -256,15 +276,6 @@ impl<'a> Decimator<'a> {
         }
         out.sort_unstable();
         out.dedup();
-        out
-    }
-
-    fn push_edges_of(&mut self, v: u32) {
-        for w in self.neighbours(v) {
-            let (a, b) = (v.min(w), v.max(w));
-            let p = self.priority(a, b);
-            self.heap.push(Reverse((p, a, b, self.version[a as usize], self.version[b as usize])));
-        }
     }
 
     fn try_collapse(&mut self, a: u32, b: u32) -> bool {
@@ -279,24 +290,27 @@ impl<'a> Decimator<'a> {
         }
         let opposite: Vec<u32> = shared
             .iter()
-            .map(|&fi| self.faces[fi as usize].iter().copied().find(|&v| v != a && v != b).unwrap_or(a))
+            .map(|&fi| {
+                self.faces[fi as usize].iter().copied().find(|&v| v != a && v != b).unwrap_or(a)
+            })
             .collect();
-        let na = self.neighbours(a);
-        let nb = self.neighbours(b);
-        let common = na.iter().filter(|v| nb.binary_search(v).is_ok()).count();
-        if common != 2 || opposite[0] == opposite[1] {
-            return false;
-        }
-        if na.len() + nb.len() < 8 {
+        // On a closed manifold a vertex's valence is its number of faces.
+        if opposite[0] == opposite[1]
+            || self.vf[au].len() + self.vf[bu].len() < 8
+            || opposite.iter().any(|&o| self.vf[o as usize].len() <= 3)
+        {
             return false; // would leave a vertex of valence < 3
         }
-        for &o in &opposite {
-            if self.neighbours(o).len() <= 3 {
-                return false;
-            }
+        let (mut na, mut nb) = (std::mem::take(&mut self.buf_a), std::mem::take(&mut self.buf_b));
+        self.neighbours_into(a, &mut na);
+        self.neighbours_into(b, &mut nb);
+        let common = na.iter().filter(|v| nb.binary_search(v).is_ok()).count();
+        (self.buf_a, self.buf_b) = (na, nb);
+        if common != 2 {
+            return false; // link condition: the collapse would pinch the surface
         }
+        // Midpoint; the relaxation pass re-projects every vertex onto the surface afterwards.
         let m = lerp(self.pos[au], self.pos[bu], 0.5);
-        let m = self.sdf.project(m);
         // Faces that survive must not flip or degenerate.
         for &v in &[a, b] {
             for &fi in &self.vf[v as usize] {
@@ -304,7 +318,11 @@ impl<'a> Decimator<'a> {
                     continue;
                 }
                 let f = self.faces[fi as usize];
-                let old = tri_normal(self.pos[f[0] as usize], self.pos[f[1] as usize], self.pos[f[2] as usize]);
+                let old = tri_normal(
+                    self.pos[f[0] as usize],
+                    self.pos[f[1] as usize],
+                    self.pos[f[2] as usize],
+                );
                 let p = f.map(|x| if x == a || x == b { m } else { self.pos[x as usize] });
                 let new = tri_normal(p[0], p[1], p[2]);
                 let (lo, ln) = (norm(old), norm(new));
@@ -342,42 +360,51 @@ impl<'a> Decimator<'a> {
         }
         self.alive[bu] = false;
         self.pos[au] = m;
-        self.version[au] += 1;
-        self.push_edges_of(a);
         true
     }
 
+    /// Collapses in passes: each pass sorts the live edges by relative length and collapses
+    /// the shortest eighth of them in order, skipping edges next to a vertex already moved in
+    /// the pass (their lengths are stale); passes repeat until `target` vertices remain.
     fn run(&mut self, target: usize) {
         let mut count = self.alive.iter().filter(|&&x| x).count();
+        let mut touched = vec![false; self.pos.len()];
         while count > target {
-            self.heap.clear();
-            for v in 0..self.pos.len() as u32 {
-                if self.alive[v as usize] {
-                    for w in self.neighbours(v) {
-                        if w > v {
-                            let p = self.priority(v, w);
-                            self.heap.push(Reverse((p, v, w, self.version[v as usize], self.version[w as usize])));
+            let mut edges: Vec<(u64, u32, u32)> = Vec::new();
+            for (f, &al) in self.faces.iter().zip(&self.face_alive) {
+                if al {
+                    for e in 0..3 {
+                        let (a, b) = (f[e], f[(e + 1) % 3]);
+                        if a < b {
+                            edges.push((self.priority(a, b), a, b));
                         }
                     }
                 }
             }
-            let before = count;
-            while count > target {
-                let Some(Reverse((_, a, b, va, vb))) = self.heap.pop() else { break };
-                if !self.alive[a as usize]
-                    || !self.alive[b as usize]
-                    || self.version[a as usize] != va
-                    || self.version[b as usize] != vb
-                {
+            edges.sort_unstable();
+            let quota = (count - target).min(edges.len() / 8 + 1);
+            touched.iter_mut().for_each(|t| *t = false);
+            let mut done = 0;
+            for &(_, a, b) in &edges {
+                if done == quota {
+                    break;
+                }
+                if touched[a as usize] || touched[b as usize] {
                     continue;
                 }
                 if self.try_collapse(a, b) {
-                    count -= 1;
+                    done += 1;
+                    for &fi in &self.vf[a as usize] {
+                        for &n in &self.faces[fi as usize] {
+                            touched[n as usize] = true;
+                        }
+                    }
                 }
             }
-            if count == before {
+            if done == 0 {
                 break;
             }
+            count -= done;
         }
     }
 
@@ -394,8 +421,8 @@ impl<'a> Decimator<'a> {
 }
 
 /// Collapses edges (shortest relative to [`sizing`] first) until exactly `target` vertices remain.
-pub(crate) fn decimate(mesh: &Mesh, sdf: &BodySdf, target: usize) -> Mesh {
-    let mut d = Decimator::new(mesh, sdf);
+pub(crate) fn decimate(mesh: &Mesh, target: usize) -> Mesh {
+    let mut d = Decimator::new(mesh);
     d.run(target);
     d.finish()
 }
@@ -421,7 +448,11 @@ pub(crate) fn vertex_neighbours(mesh: &Mesh) -> Vec<Vec<u32>> {
 pub(crate) fn vertex_normals(mesh: &Mesh) -> Vec<V3> {
     let mut n = vec![[0.0; 3]; mesh.verts.len()];
     for f in &mesh.faces {
-        let fnrm = tri_normal(mesh.verts[f[0] as usize], mesh.verts[f[1] as usize], mesh.verts[f[2] as usize]);
+        let fnrm = tri_normal(
+            mesh.verts[f[0] as usize],
+            mesh.verts[f[1] as usize],
+            mesh.verts[f[2] as usize],
+        );
         for &v in f {
             n[v as usize] = add(n[v as usize], fnrm);
         }
@@ -433,13 +464,17 @@ pub(crate) fn vertex_normals(mesh: &Mesh) -> Vec<V3> {
 /// surface. A few passes over the faces in index order (deterministic).
 pub(crate) fn flip_for_valence(mesh: &mut Mesh, passes: usize) {
     for _ in 0..passes {
-        let mut valence: Vec<i32> = vertex_neighbours(mesh).iter().map(|l| l.len() as i32).collect();
+        let mut valence: Vec<i32> =
+            vertex_neighbours(mesh).iter().map(|l| l.len() as i32).collect();
         let mut edge_faces: HashMap<(u32, u32), [u32; 2]> = HashMap::new();
         for (fi, f) in mesh.faces.iter().enumerate() {
             for e in 0..3 {
                 let (a, b) = (f[e], f[(e + 1) % 3]);
                 let key = (a.min(b), a.max(b));
-                edge_faces.entry(key).and_modify(|x| x[1] = fi as u32).or_insert([fi as u32, u32::MAX]);
+                edge_faces
+                    .entry(key)
+                    .and_modify(|x| x[1] = fi as u32)
+                    .or_insert([fi as u32, u32::MAX]);
             }
         }
         let mut dirty = vec![false; mesh.faces.len()];
@@ -464,8 +499,12 @@ pub(crate) fn flip_for_valence(mesh: &mut Mesh, passes: usize) {
                 }
                 let dev = |v: i32| (v - 6) * (v - 6);
                 let (ia, ib, ic, id) = (a as usize, b as usize, c as usize, d as usize);
-                let before = dev(valence[ia]) + dev(valence[ib]) + dev(valence[ic]) + dev(valence[id]);
-                let after = dev(valence[ia] - 1) + dev(valence[ib] - 1) + dev(valence[ic] + 1) + dev(valence[id] + 1);
+                let before =
+                    dev(valence[ia]) + dev(valence[ib]) + dev(valence[ic]) + dev(valence[id]);
+                let after = dev(valence[ia] - 1)
+                    + dev(valence[ib] - 1)
+                    + dev(valence[ic] + 1)
+                    + dev(valence[id] + 1);
                 if after >= before || valence[ia] <= 3 || valence[ib] <= 3 {
                     continue;
                 }

@@ -186,7 +186,8 @@ fn tilted_ring(mesh: &Mesh, jp: V3, rho: f64, cap: usize) -> Option<Vec<(usize, 
     let weights = |lam: V3| -> Vec<f64> {
         let e: Vec<f64> = sel.iter().map(|&(_, x, _)| dot(lam, x)).collect();
         let mx = e.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let w: Vec<f64> = sel.iter().zip(&e).map(|(&(_, _, w0), &ei)| w0 * (ei - mx).exp()).collect();
+        let w: Vec<f64> =
+            sel.iter().zip(&e).map(|(&(_, _, w0), &ei)| w0 * (ei - mx).exp()).collect();
         let s: f64 = w.iter().sum();
         w.into_iter().map(|x| x / s).collect()
     };
@@ -198,7 +199,8 @@ fn tilted_ring(mesh: &Mesh, jp: V3, rho: f64, cap: usize) -> Option<Vec<(usize, 
             m = add(m, scale(x, wi));
         }
         if norm(m) < 1e-12 {
-            let row: Vec<(usize, f64)> = sel.iter().zip(&w).map(|(&(i, _, _), &wi)| (i, wi)).collect();
+            let row: Vec<(usize, f64)> =
+                sel.iter().zip(&w).map(|(&(i, _, _), &wi)| (i, wi)).collect();
             // Reject degenerate solutions that lean on a handful of vertices.
             let eff = 1.0 / w.iter().map(|x| x * x).sum::<f64>();
             return (eff >= 6.0).then_some(row);
@@ -222,7 +224,8 @@ fn tilted_ring(mesh: &Mesh, jp: V3, rho: f64, cap: usize) -> Option<Vec<(usize, 
 
 fn solve3(a: [[f64; 3]; 3], b: V3) -> Option<V3> {
     let det = |m: [[f64; 3]; 3]| {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
     };
     let d = det(a);
@@ -307,7 +310,8 @@ fn weight_extra(p: V3, n: V3, w: &[f64; NUM_JOINTS]) -> V3 {
 
 fn chest_extra(p: V3, n: V3, _: &[f64; NUM_JOINTS]) -> V3 {
     let front = super::math::smoothstep(0.0, 0.06, p[2]);
-    let b = bump(p, [0.075, 0.15, 0.09], [0.05, 0.045, 0.05]) + bump(p, [-0.075, 0.15, 0.09], [0.05, 0.045, 0.05]);
+    let b = bump(p, [0.075, 0.15, 0.09], [0.05, 0.045, 0.05])
+        + bump(p, [-0.075, 0.15, 0.09], [0.05, 0.045, 0.05]);
     scale(normalize(add(n, [0.0, 0.0, 1.0])), 0.012 * b * front)
 }
 
