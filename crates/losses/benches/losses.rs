@@ -5,6 +5,9 @@
 //! values checked equal before timing. With `MOCAP_BENCH_EXPORT=<dir>` the points, masks and
 //! Rust results are written there for the PyTorch peer (`scripts/bench_losses.sh`).
 
+// A benchmark binary: any failure should stop it loudly.
+#![allow(clippy::unwrap_used)]
+
 use std::hint::black_box;
 use std::io::Write;
 use std::path::Path;

@@ -176,7 +176,7 @@ impl SegmentationTarget {
         } else if y >= (h - 1) as f64 {
             (self.columns[base + h - 1][0], NONE)
         } else {
-            let r = y.floor() as usize;
+            let r = y as usize; // floor, as 0 < y < h - 1
             (self.columns[base + r][0], self.columns[base + r + 1][1])
         };
         [a, b].into_iter().filter(|&k| k != NONE)
@@ -229,28 +229,54 @@ impl SegmentationTarget {
             return best;
         }
         let (w, h) = (self.width(), self.height());
-        let qx = p[0].round().clamp(0.0, (w - 1) as f64) as usize;
-        let qy = p[1].round().clamp(0.0, (h - 1) as f64) as usize;
+        // The pixel centre nearest to p, clamped to the grid (`as` truncates the non-negative
+        // values, which is faster than `round`).
+        let qx = ((p[0] + 0.5).max(0.0) as usize).min(w - 1);
+        let qy = ((p[1] + 0.5).max(0.0) as usize).min(h - 1);
         let seed = self.edt_nearest[qy * w + qx];
         best.offer(squared_distance(p, self.fg_point(seed)), seed);
-        let column = |x: usize, best: &mut Nearest| {
-            for k in self.column_candidates(x, p[1]) {
-                best.offer(squared_distance(p, self.fg_point(k)), k);
+        // Which column-table entries can hold the nearest row: the last foreground row at or
+        // above p (entry 0 at row r) and the first below it (entry 1 at row r + 1).
+        let (r, above, below) = if p[1] <= 0.0 {
+            (0, false, true)
+        } else if p[1] >= (h - 1) as f64 {
+            (h - 1, true, false)
+        } else {
+            (p[1] as usize, true, true) // `as` is floor here, as 0 < p[1] < h - 1
+        };
+        let rb = if above { r + 1 } else { r };
+        let column = |x: usize, dx2: f64, best: &mut Nearest| {
+            let base = x * h;
+            if above {
+                let k = self.columns[base + r][0];
+                if k != NONE {
+                    let dy = p[1] - f64::from(self.foreground[k as usize][1]);
+                    best.offer(dx2 + dy * dy, k);
+                }
+            }
+            if below && rb < h {
+                let k = self.columns[base + rb][1];
+                if k != NONE {
+                    let dy = p[1] - f64::from(self.foreground[k as usize][1]);
+                    best.offer(dx2 + dy * dy, k);
+                }
             }
         };
+        // `dx2 + dy * dy` is evaluated exactly as `squared_distance`, so the brute force sees
+        // the same numbers.
         for x in (0..=qx).rev() {
             let dx = p[0] - x as f64;
             if dx * dx > best.d2 {
                 break;
             }
-            column(x, &mut best);
+            column(x, dx * dx, &mut best);
         }
         for x in qx + 1..w {
-            let dx = x as f64 - p[0];
+            let dx = p[0] - x as f64;
             if dx * dx > best.d2 {
                 break;
             }
-            column(x, &mut best);
+            column(x, dx * dx, &mut best);
         }
         best
     }
@@ -459,18 +485,28 @@ impl SegmentationLoss {
         if !pts.is_empty() {
             if let Some((lo, hi)) = target.bbox {
                 over.resize(pts.len(), Nearest::NONE);
-                over.par_iter_mut()
-                    .zip(pts.par_iter())
-                    .with_min_len(MIN_PER_TASK)
-                    .for_each(|(o, &p)| *o = target.nearest_foreground(p));
-                grid.rebuild(pts, lo, hi);
                 under.resize(target.foreground.len(), Nearest::NONE);
-                let grid = &*grid;
-                under
-                    .par_iter_mut()
-                    .zip(target.foreground.par_iter())
-                    .with_min_len(MIN_PER_TASK)
-                    .for_each(|(u, m)| *u = grid.nearest([f64::from(m[0]), f64::from(m[1])]));
+                let pts = &*pts;
+                // The two directions are independent: run them side by side.
+                rayon::join(
+                    || {
+                        over.par_iter_mut()
+                            .zip(pts.par_iter())
+                            .with_min_len(MIN_PER_TASK)
+                            .for_each(|(o, &p)| *o = target.nearest_foreground(p))
+                    },
+                    || {
+                        grid.rebuild(pts, target.foreground.len(), lo, hi);
+                        let grid = &*grid;
+                        under
+                            .par_iter_mut()
+                            .zip(target.foreground.par_iter())
+                            .with_min_len(MIN_PER_TASK)
+                            .for_each(|(u, m)| {
+                                *u = grid.nearest([f64::from(m[0]), f64::from(m[1])])
+                            })
+                    },
+                );
             }
         }
         Ok(self.finish(target, ws, grad))
@@ -576,7 +612,7 @@ impl SegmentationLoss {
         let (w, h) = (target.width(), target.height());
         let mut data = vec![0.0f32; w * h];
         if !ws.points.is_empty() && w > 0 && h > 0 {
-            ws.grid.rebuild(&ws.points, [0, 0], [w as i64 - 1, h as i64 - 1]);
+            ws.grid.rebuild(&ws.points, w * h, [0, 0], [w as i64 - 1, h as i64 - 1]);
             let grid = &ws.grid;
             data.par_iter_mut().enumerate().with_min_len(MIN_PER_TASK).for_each(|(i, d)| {
                 *d = grid.nearest([(i % w) as f64, (i / w) as f64]).d2 as f32;

@@ -5,15 +5,19 @@ use super::Nearest;
 /// Points bucketed into square cells of a power-of-two side over a rectangular region. Points
 /// outside the region go to the nearest border cell; queries may lie anywhere.
 ///
-/// Cell boundaries `origin + k * cell` are exact in f64 (integer origin, power-of-two side), and
-/// a point is put in the cell whose exact boundaries contain it, so the distance lower bounds
-/// used to stop a search are exact and the search returns the same nearest point as a scan of
-/// every point (smallest squared distance, then smallest index).
+/// Cell edges `origin + k * cell` are exact in f64 (origin half a cell before an integer,
+/// power-of-two side). A point's cell is found by one rounded division; rounding can put a
+/// point lying within a few ulps of an edge on the other side of it, so the lower bound that
+/// stops a search is lowered by a margin far larger than that error (1e-9 pixel per pixel of
+/// coordinate magnitude). The search therefore returns exactly the nearest point that a scan
+/// of every point returns (smallest squared distance, then smallest index), ties included.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct PointGrid {
     origin: [f64; 2],
     cell: f64,
     cells: [usize; 2],
+    /// Safety margin on the stopping bounds, from the grid's coordinate magnitude.
+    margin: f64,
     /// Per cell, the start of its points in `sorted` (one extra entry at the end).
     start: Vec<u32>,
     /// The points grouped by cell, with their indices.
@@ -23,27 +27,41 @@ pub(crate) struct PointGrid {
     fill: Vec<u32>,
 }
 
-/// Aim for about this many points per cell.
-const POINTS_PER_CELL: f64 = 2.0;
+/// Bounds on the aimed-for number of points per cell.
+const POINTS_PER_CELL: (f64, f64) = (2.0, 8.0);
 
 impl PointGrid {
-    /// Rebuilds the grid over `points` for queries in the region `[lo, hi]` (integer corners,
-    /// `lo <= hi`), reusing the buffers.
-    pub(crate) fn rebuild(&mut self, points: &[[f64; 2]], lo: [i64; 2], hi: [i64; 2]) {
+    /// Rebuilds the grid over `points` for about `num_queries` queries in the region
+    /// `[lo, hi]` (integer corners, `lo <= hi`), reusing the buffers. The cell size balances
+    /// the build (per point) against the queries (per point in the cells they visit).
+    pub(crate) fn rebuild(
+        &mut self,
+        points: &[[f64; 2]],
+        num_queries: usize,
+        lo: [i64; 2],
+        hi: [i64; 2],
+    ) {
         let n = points.len().max(1) as f64;
         let span = [(hi[0] - lo[0]) as f64, (hi[1] - lo[1]) as f64];
         let area = (span[0] + 1.0) * (span[1] + 1.0);
-        let target = (area * POINTS_PER_CELL / n).sqrt();
+        let per_cell = (n / num_queries.max(1) as f64).clamp(POINTS_PER_CELL.0, POINTS_PER_CELL.1);
+        let target = (area * per_cell / n).sqrt();
         let mut cell = 2f64.powi(target.log2().floor().clamp(-4.0, 30.0) as i32);
         // Keep the cell count in proportion to the points (and the memory bounded).
         let limit = 4.0 * n + 64.0;
         while ((span[0] / cell).floor() + 1.0) * ((span[1] / cell).floor() + 1.0) > limit {
             cell *= 2.0;
         }
-        self.origin = [lo[0] as f64, lo[1] as f64];
+        // Centre the cells on integer positions (the queries are pixel centres): a query then
+        // sits half a cell from every edge of its own cell, so a near point in that cell ends
+        // the search. The edges stay exact (multiples of half a power of two).
+        self.origin = [lo[0] as f64 - cell / 2.0, lo[1] as f64 - cell / 2.0];
         self.cell = cell;
-        self.cells = [(span[0] / cell) as usize + 1, (span[1] / cell) as usize + 1];
+        self.cells = [(span[0] / cell + 0.5) as usize + 1, (span[1] / cell + 0.5) as usize + 1];
         let num_cells = self.cells[0] * self.cells[1];
+        let extent =
+            self.origin[0].abs().max(self.origin[1].abs()) + span[0].max(span[1]) + 2.0 * cell;
+        self.margin = 1e-9 * (1.0 + extent);
         self.start.clear();
         self.start.resize(num_cells + 1, 0);
         self.cell_of.clear();
@@ -66,18 +84,15 @@ impl PointGrid {
         }
     }
 
-    /// The cell along `axis` whose exact boundaries contain `x` (clamped to the grid).
+    /// The cell along `axis` that contains `x` (clamped to the grid), up to rounding at an
+    /// edge.
+    #[inline]
     fn cell_index(&self, axis: usize, x: f64) -> usize {
-        let last = self.cells[axis] - 1;
-        let o = self.origin[axis];
-        let mut k = ((x - o) / self.cell).floor().clamp(0.0, last as f64) as usize;
-        while k > 0 && x < o + k as f64 * self.cell {
-            k -= 1;
-        }
-        while k < last && x >= o + (k + 1) as f64 * self.cell {
-            k += 1;
-        }
-        k
+        let last = self.cells[axis] as u32 - 1;
+        let (o, cell) = (self.origin[axis], self.cell);
+        // Truncation is floor here (the value is clamped to be >= 0) and avoids a call to
+        // `floor`.
+        ((x - o) / cell).clamp(0.0, f64::from(last)) as usize
     }
 
     /// The nearest of the points the grid was built over to `q`.
@@ -88,6 +103,7 @@ impl PointGrid {
         }
         let qc = [self.cell_index(0, q[0]) as i64, self.cell_index(1, q[1]) as i64];
         let [nx, ny] = [self.cells[0] as i64, self.cells[1] as i64];
+        let margin = self.margin + 1e-9 * (q[0].abs() + q[1].abs());
         let visit = |cx: i64, cy: i64, best: &mut Nearest| {
             let c = (cy * nx + cx) as usize;
             for &(p, i) in &self.sorted[self.start[c] as usize..self.start[c + 1] as usize] {
@@ -127,7 +143,8 @@ impl PointGrid {
             if y1 < ny - 1 {
                 lb = lb.min((edge(1, y1 + 1) - q[1]).max(0.0));
             }
-            if lb == f64::INFINITY || lb * lb > best.d2 {
+            let lb = lb - margin;
+            if lb == f64::INFINITY || (lb > 0.0 && lb * lb > best.d2) {
                 return best;
             }
             r += 1;
@@ -151,7 +168,12 @@ mod tests {
                 let points: Vec<[f64; 2]> = (0..n)
                     .map(|_| [rng.uniform(-5.0, spread).floor(), rng.uniform(-5.0, spread).floor()])
                     .collect();
-                grid.rebuild(&points, [0, 0], [spread as i64, (spread / 2.0) as i64]);
+                grid.rebuild(
+                    &points,
+                    [1, 100, 10_000][n % 3],
+                    [0, 0],
+                    [spread as i64, (spread / 2.0) as i64],
+                );
                 for qy in -8..(spread as i64 + 8) {
                     for qx in -8..(spread as i64 + 8) {
                         let q = [qx as f64, qy as f64];
@@ -164,7 +186,7 @@ mod tests {
                 }
             }
         }
-        grid.rebuild(&[], [0, 0], [3, 3]);
+        grid.rebuild(&[], 1, [0, 0], [3, 3]);
         assert_eq!(grid.nearest([0.0, 0.0]), Nearest::NONE);
     }
 }
