@@ -54,10 +54,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let adam = AdamConfig::default();
     let w = SupervisionWeights::default();
+    // RAW_MSE=1: the peer's loss (mean squared error of the raw outputs against N(0, 1)-like
+    // targets) through forward_train + apply_raw_gradients, to compare loss curves.
+    let raw_mse = std::env::var("RAW_MSE").is_ok_and(|v| v == "1");
+    let nraw = net.num_raw_outputs();
+    let raw_targets: Vec<f32> = (0..batch * nraw).map(|_| 1.7 * rnd()).collect();
     let mut times = Vec::new();
     for s in 0..=steps {
         let t0 = Instant::now();
-        let loss = net.supervised_step(&images, &targets, &w, &adam)?;
+        let loss = if raw_mse {
+            let fwd = net.forward_train(&images, mocap_net::BnMode::BatchStats)?;
+            let m = raw_targets.len() as f32;
+            let (mut l, mut g) = (0.0f64, Vec::with_capacity(raw_targets.len()));
+            for (o, t) in fwd.raw().iter().zip(&raw_targets) {
+                l += ((o - t) * (o - t)) as f64 / m as f64;
+                g.push(2.0 * (o - t) / m);
+            }
+            net.apply_raw_gradients(fwd, g, &adam)?;
+            l
+        } else {
+            net.supervised_step(&images, &targets, &w, &adam)?
+        };
         let dt = t0.elapsed().as_secs_f64();
         println!("step {s}: loss {loss:.4} total {dt:.3}s");
         if s > 0 {

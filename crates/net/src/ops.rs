@@ -40,7 +40,8 @@ impl Pool {
             .map(|(i, _)| i);
         let mut v = match pick {
             Some(i) => free.swap_remove(i),
-            None => free.pop().unwrap_or_default(),
+            // Nothing large enough: a fresh buffer (growing a small one would copy it).
+            None => Vec::with_capacity(n),
         };
         drop(free);
         v.resize(n, 0.0);
@@ -49,8 +50,13 @@ impl Pool {
     /// Returns a buffer for reuse.
     pub fn give(&self, v: Vec<f32>) {
         let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        if free.len() < 8 {
+        if free.len() < 16 {
             free.push(v);
+        } else if let Some((i, _)) = free.iter().enumerate().min_by_key(|(_, b)| b.capacity()) {
+            // Keep the larger buffers.
+            if free[i].capacity() < v.capacity() {
+                free[i] = v;
+            }
         }
     }
 }
