@@ -289,7 +289,9 @@ pub(crate) fn from_raw(
     }
     let shape: Vec<usize> = shape.iter().map(|&d| d as usize).collect();
     let elems = decode_elems(data, dtype);
-    let elems = if fortran && shape.len() > 1 { fortran_to_c(elems, &shape) } else { elems };
+    // (Empty arrays need no reordering, and their partial strides could overflow.)
+    let elems =
+        if fortran && shape.len() > 1 && count > 0 { fortran_to_c(elems, &shape) } else { elems };
     Ok(RawArray { shape, elems, dtype: descr.to_string() })
 }
 
@@ -487,5 +489,12 @@ mod tests {
         bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
         bytes.extend_from_slice(header);
         assert!(decode(&bytes).unwrap_err().contains("too large"));
+        // An empty Fortran array with huge other dimensions is fine (no stride overflow).
+        let header =
+            b"{'descr': '<f8', 'fortran_order': True, 'shape': (0, 4294967296, 4294967296), }\n";
+        let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+        bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        bytes.extend_from_slice(header);
+        assert_eq!(decode(&bytes).unwrap().shape, vec![0, 1 << 32, 1 << 32]);
     }
 }

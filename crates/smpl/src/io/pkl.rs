@@ -20,8 +20,13 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-/// Largest pickle file accepted (the official models are ~40 MB).
-const MAX_PICKLE_BYTES: u64 = 1 << 31;
+/// Largest pickle file accepted (the official SMPL models are ~40 MB).
+const MAX_PICKLE_BYTES: u64 = 1 << 30;
+
+/// Most opcodes run (an SMPL pickle runs about a thousand). Each opcode makes at most one value
+/// and one object, so this bounds the interpreter's memory (to a few hundred MB) whatever the
+/// input, on top of the file itself.
+const MAX_OPS: usize = 1 << 22;
 
 /// Largest dense matrix built from a sparse one, in elements (J_regressor is 24 x 6890).
 const MAX_DENSE_ELEMS: usize = 1 << 28;
@@ -302,7 +307,7 @@ impl<'a> Machine<'a> {
 
     /// Runs the pickle until `STOP` and returns the object it built.
     fn run(&mut self) -> PResult<Value> {
-        loop {
+        for _ in 0..MAX_OPS {
             let at = self.pos;
             let op = self
                 .byte()
@@ -586,6 +591,7 @@ impl<'a> Machine<'a> {
                 other => return Err(format!("unknown pickle opcode 0x{other:02x} at byte {at}")),
             }
         }
+        Err(format!("more than {MAX_OPS} opcodes: too large for an SMPL model pickle"))
     }
 }
 
@@ -1061,6 +1067,16 @@ mod tests {
         ] {
             assert!(run(bad).is_err(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn opcode_budget_bounds_the_work() {
+        let mut p = b"\x80\x02".to_vec();
+        for _ in 0..MAX_OPS / 2 + 1 {
+            p.extend_from_slice(b"N0");
+        }
+        p.extend_from_slice(b"N.");
+        assert!(run(&p).unwrap_err().contains("opcodes"));
     }
 
     #[test]
