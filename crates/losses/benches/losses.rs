@@ -97,6 +97,7 @@ fn segmentation(c: &mut Criterion) {
 }
 
 fn keypoint_and_motion(c: &mut Criterion) {
+    let export = std::env::var_os("MOCAP_BENCH_EXPORT").map(std::path::PathBuf::from);
     let mut rng = SplitMix64::new(5);
     let size = 128;
     let x_t = body_points(NUM_POINTS, size, size, 1);
@@ -105,14 +106,24 @@ fn keypoint_and_motion(c: &mut Criterion) {
         .map(|p| [p[0] + rng.uniform(-2.0, 2.0) as f32, p[1] + rng.uniform(-2.0, 2.0) as f32])
         .collect();
     let conf: Vec<f32> = (0..NUM_POINTS).map(|_| rng.uniform(0.0, 1.0) as f32).collect();
-    let keypoints = Keypoints2d::new(x_t1.clone(), conf).unwrap();
+    let keypoints = Keypoints2d::new(x_t1.clone(), conf.clone()).unwrap();
     let mut grad = vec![[0.0; 2]; NUM_POINTS];
     let loss = KeypointLoss::default();
+    let kp_value = loss.value_and_grad(&x_t, &keypoints, &mut grad).unwrap();
+    if let Some(dir) = &export {
+        std::fs::create_dir_all(dir).unwrap();
+        write_f32(&dir.join("x_t.f32"), x_t.iter().flatten().copied());
+        write_f32(&dir.join("x_t1.f32"), x_t1.iter().flatten().copied());
+        write_f32(&dir.join("confidence.f32"), conf.iter().copied());
+        write_f32(&dir.join("keypoint_grad.f32"), grad.iter().flatten().copied());
+        std::fs::write(dir.join("rust_keypoint.json"), format!("{{\"value\": {kp_value:.17e}}}\n"))
+            .unwrap();
+    }
     c.bench_function("keypoint/6890", |b| {
         b.iter(|| loss.value_and_grad(black_box(&x_t), &keypoints, &mut grad).unwrap())
     });
 
-    let flow_data = (0..size * size)
+    let flow_data: Vec<[f32; 2]> = (0..size * size)
         .map(|k| {
             let (x, y) = ((k % size) as f32, (k / size) as f32);
             [(0.05 * x).sin() + 0.3, (0.04 * y).cos() - 0.2]
@@ -121,6 +132,27 @@ fn keypoint_and_motion(c: &mut Criterion) {
     let flow = FlowField::new(size, size, flow_data).unwrap();
     let visible: Vec<bool> = (0..NUM_POINTS).map(|i| i % 2 == 0).collect();
     let mut grad_t1 = vec![[0.0; 2]; NUM_POINTS];
+    let mo = MotionLoss
+        .value_and_grad(&x_t, &x_t1, Some(&visible), &flow, &mut grad, &mut grad_t1)
+        .unwrap();
+    if let Some(dir) = &export {
+        write_f32(&dir.join("flow.f32"), flow.as_slice().iter().flatten().copied());
+        std::fs::write(
+            dir.join("visible.u8"),
+            visible.iter().map(|&v| u8::from(v)).collect::<Vec<_>>(),
+        )
+        .unwrap();
+        write_f32(&dir.join("motion_grad_t.f32"), grad.iter().flatten().copied());
+        write_f32(&dir.join("motion_grad_t1.f32"), grad_t1.iter().flatten().copied());
+        std::fs::write(
+            dir.join("rust_motion.json"),
+            format!(
+                "{{\"value\": {:.17e}, \"num_used\": {}, \"size\": {size}}}\n",
+                mo.value, mo.num_used
+            ),
+        )
+        .unwrap();
+    }
     c.bench_function("motion/6890", |b| {
         b.iter(|| {
             MotionLoss

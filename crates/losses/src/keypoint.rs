@@ -2,7 +2,7 @@
 
 use mocap_types::Keypoints2d;
 
-use crate::error::{check_finite, check_len};
+use crate::error::check_len;
 use crate::{LossError, Reduction};
 
 /// Confidence-weighted squared L2 distance between projected joints `x_j` and 2D keypoints
@@ -43,8 +43,13 @@ impl KeypointLoss {
         check_len("keypoint targets", projected.len(), target.len())?;
         check_len("keypoint gradient", projected.len(), grad.len())?;
         let conf = target.confidences();
-        let used: Vec<bool> = conf.iter().map(|&c| c > 0.0).collect();
-        check_finite("projected joints", projected, Some(&used))?;
+        if let Some(index) = projected
+            .iter()
+            .zip(conf)
+            .position(|(x, &c)| c > 0.0 && !(x[0].is_finite() && x[1].is_finite()))
+        {
+            return Err(LossError::NonFinite { argument: "projected joints", index });
+        }
         let norm = match self.reduction {
             Reduction::Sum => 1.0,
             Reduction::Mean => conf.iter().map(|&c| f64::from(c)).sum::<f64>(),

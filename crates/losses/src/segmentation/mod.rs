@@ -211,6 +211,9 @@ impl SegmentationTarget {
     /// Maps a point in original pixels to grid coordinates.
     #[inline]
     pub fn to_grid(&self, p: [f32; 2]) -> [f64; 2] {
+        if self.factor == 1 {
+            return [f64::from(p[0]), f64::from(p[1])];
+        }
         let k = f64::from(self.factor);
         let c = (k - 1.0) / 2.0;
         [(f64::from(p[0]) - c) / k, (f64::from(p[1]) - c) / k]
