@@ -3,7 +3,9 @@
 
 usage: render_obj.py OUT.png MESH.obj [MESH.obj ...] [--views front,side,back,top]
                      [--box xmin,xmax,ymin,ymax]
-Each mesh becomes one row; each view one column. Needs numpy and matplotlib.
+       render_obj.py OUT.png MESH.obj@VIEW [MESH.obj@VIEW ...] [--cols N]
+Each mesh becomes one row and each view one column; or, with MESH@VIEW arguments, one panel
+each, N per row, all at the same scale. Needs numpy and matplotlib.
 Faces seen from behind (back-facing after a correct outward orientation) are drawn red, so
 inverted faces and holes show.
 """
@@ -33,6 +35,9 @@ VIEWS = {
     "back": np.diag([-1.0, 1.0, -1.0]),
     "top": np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float),
 }
+_a = np.radians(35.0)
+VIEWS["three_quarter"] = np.array([[np.cos(_a), 0, np.sin(_a)], [0, 1, 0],
+                                   [-np.sin(_a), 0, np.cos(_a)]])  # front, turned to its left
 
 
 def draw(ax, v, f, view, box=None):
@@ -70,23 +75,46 @@ def draw(ax, v, f, view, box=None):
 def main():
     args = sys.argv[1:]
     views = ["front", "side"]
-    if "--views" in args:
-        i = args.index("--views")
-        views = args[i + 1].split(",")
-        del args[i:i + 2]
-    box = None
-    if "--box" in args:  # screen window xmin,xmax,ymin,ymax (metres) for close-ups
-        i = args.index("--box")
-        box = [float(x) for x in args[i + 1].split(",")]
-        del args[i:i + 2]
+    opts = {}
+    for key in ("--views", "--box", "--cols"):
+        if key in args:
+            i = args.index(key)
+            opts[key] = args[i + 1]
+            del args[i:i + 2]
+    if "--views" in opts:
+        views = opts["--views"].split(",")
+    # screen window xmin,xmax,ymin,ymax (metres) for close-ups
+    box = [float(x) for x in opts["--box"].split(",")] if "--box" in opts else None
     out, meshes = args[0], args[1:]
-    fig, axes = plt.subplots(len(meshes), len(views), figsize=(4 * len(views), 4.5 * len(meshes)),
-                             squeeze=False)
-    for r, path in enumerate(meshes):
-        v, f = load_obj(path)
-        for c, view in enumerate(views):
-            draw(axes[r][c], v, f, view, box)
-            axes[r][c].set_title(f"{path.split('/')[-1]} ({view})", fontsize=8)
+    if any("@" in m for m in meshes):
+        # Panel mode: each argument is MESH.obj@view, laid out in --cols columns, with a
+        # common scale so sizes compare.
+        panels = [m.split("@") for m in meshes]
+        cols = int(opts.get("--cols", len(panels)))
+        rows = (len(panels) + cols - 1) // cols
+        fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 4.2 * rows), squeeze=False)
+        loaded = {p: load_obj(p) for p, _ in panels}
+        ylo = min(v[:, 1].min() for v, _ in loaded.values()) - 0.05
+        yhi = max(v[:, 1].max() for v, _ in loaded.values()) + 0.05
+        half = 0.55 * (yhi - ylo) * 2.6 / 4.2
+        for ax in axes.flat:
+            ax.axis("off")
+        for i, (path, view) in enumerate(panels):
+            v, f = loaded[path]
+            ax = axes[i // cols][i % cols]
+            p = v @ VIEWS[view].T
+            cx = 0.5 * (p[:, 0].min() + p[:, 0].max())
+            draw(ax, v, f, view, box or (cx - half, cx + half, ylo, yhi))
+            name = path.split("/")[-1].rsplit(".", 1)[0].replace("_", " ")
+            ax.set_title(f"{name} ({view})", fontsize=9)
+    else:
+        fig, axes = plt.subplots(len(meshes), len(views),
+                                 figsize=(4 * len(views), 4.5 * len(meshes)), squeeze=False)
+        for r, path in enumerate(meshes):
+            v, f = load_obj(path)
+            for c, view in enumerate(views):
+                draw(axes[r][c], v, f, view, box)
+                axes[r][c].set_title(f"{path.split('/')[-1]} ({view})", fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
 

@@ -91,20 +91,15 @@ impl ModelData {
 /// The rest-pose surface: polygonised, decimated to exactly [`BUILTIN_NUM_VERTICES`], with
 /// the landmark vertices renumbered to smplx's ids.
 fn template_mesh() -> Mesh {
-    let t = std::time::Instant::now();
     let sdf = body::BodySdf::new();
     let (lo, hi) = body::bounds();
     let raw = mesher::marching_tetrahedra(&sdf, lo, hi, GRID_STEP);
-    eprintln!("TIMING mt {:?} {}", t.elapsed(), raw.verts.len());
     let raw = mesher::largest_component(&raw);
-    eprintln!("TIMING comp {:?}", t.elapsed());
     let mut mesh = mesher::decimate(&raw, BUILTIN_NUM_VERTICES);
-    eprintln!("TIMING dec {:?}", t.elapsed());
     for _ in 0..2 {
         mesher::flip_for_valence(&mut mesh, 3);
         mesher::relax(&mut mesh, &sdf, 4, 0.5);
     }
-    eprintln!("TIMING relax {:?}", t.elapsed());
     renumber_landmarks(&mesh)
 }
 
@@ -146,13 +141,10 @@ fn generate() -> ModelData {
     let mesh = template_mesh();
     let joints = body::rest_joints();
     let cores = rig::cores(&joints);
-    let t = std::time::Instant::now();
     let weights = rig::skinning_weights(&mesh, &cores);
-    eprintln!("TIMING weights {:?}", t.elapsed());
     let regressor = rig::joint_regressor(&mesh, &joints);
     let shapedirs = rig::shape_dirs(&mesh, &cores, &weights);
     let posedirs = rig::pose_dirs(&mesh, &joints, &cores, &weights);
-    eprintln!("TIMING rig {:?}", t.elapsed());
     let nv = mesh.verts.len();
     let f32s = |x: &[f64]| x.iter().map(|&v| v as f32).collect::<Vec<f32>>();
     let mut j_regressor = vec![0.0f32; NUM_JOINTS * nv];

@@ -1,6 +1,10 @@
 //! Tests of the built-in body model: topology, geometry, rig arrays, shape semantics,
 //! landmarks, posing and the `.npz` round trip.
 
+// Test helpers outside `#[test]` functions unwrap too (clippy's allow-unwrap-in-tests covers
+// only the test functions themselves).
+#![allow(clippy::unwrap_used)]
+
 use mocap_smpl::{
     BodyModel, ForwardInput, ModelData, Pose, Workspace, NUM_JOINTS, NUM_POSE_BLEND,
     SMPLH_EXTRA_VERTEX_IDS, SMPL_PARENTS,
@@ -108,7 +112,11 @@ fn closed_oriented_genus_zero() {
     }
     for (&(a, b), &n) in &directed {
         assert_eq!(n, 1, "directed edge {a}->{b} used {n} times (non-manifold or flipped face)");
-        assert_eq!(directed.get(&(b, a)), Some(&1), "edge {a}->{b} has no opposite half-edge (hole)");
+        assert_eq!(
+            directed.get(&(b, a)),
+            Some(&1),
+            "edge {a}->{b} has no opposite half-edge (hole)"
+        );
     }
     let edges = directed.len() / 2;
     assert_eq!(nv as i64 - edges as i64 + d.faces.len() as i64, 2, "Euler characteristic");
@@ -199,8 +207,10 @@ impl Grid {
 /// Number of (edge, triangle) pairs that cross, ignoring triangles sharing a vertex with the edge.
 fn count_self_intersections(v: &[V3], faces: &[[u32; 3]]) -> usize {
     let grid = Grid::new(v, faces, 0.03);
-    let mut edges: Vec<(u32, u32)> =
-        faces.iter().flat_map(|f| (0..3).map(move |e| (f[e].min(f[(e + 1) % 3]), f[e].max(f[(e + 1) % 3])))).collect();
+    let mut edges: Vec<(u32, u32)> = faces
+        .iter()
+        .flat_map(|f| (0..3).map(move |e| (f[e].min(f[(e + 1) % 3]), f[e].max(f[(e + 1) % 3]))))
+        .collect();
     edges.sort_unstable();
     edges.dedup();
     let mut hits = 0;
@@ -245,7 +255,10 @@ fn inside(p: V3, v: &[V3], faces: &[[u32; 3]]) -> bool {
         .map(|&d| {
             faces
                 .iter()
-                .filter(|f| seg_tri(p, d, 10.0, v[f[0] as usize], v[f[1] as usize], v[f[2] as usize]).is_some())
+                .filter(|f| {
+                    seg_tri(p, d, 10.0, v[f[0] as usize], v[f[1] as usize], v[f[2] as usize])
+                        .is_some()
+                })
                 .count()
                 % 2
                 == 1
@@ -264,7 +277,10 @@ fn every_joint_inside_the_body_for_several_shapes() {
         let j = m.rest_joints(&b).unwrap();
         for (jj, name) in mocap_smpl::SMPL_JOINT_NAMES.iter().enumerate() {
             let p = [j[3 * jj] as f64, j[3 * jj + 1] as f64, j[3 * jj + 2] as f64];
-            assert!(inside(p, &v, m.faces()), "joint {name} at {p:?} is outside (beta{k} = {value})");
+            assert!(
+                inside(p, &v, m.faces()),
+                "joint {name} at {p:?} is outside (beta{k} = {value})"
+            );
         }
     }
     // And the test can fail: a point beside the hip is outside.
@@ -295,12 +311,13 @@ fn weights_and_regressor_rows() {
     // joint j lies within 25 cm of the joint.
     let v = verts_of(&d.v_template);
     let j = regressed(&d);
-    for k in 0..NUM_JOINTS {
-        let best = (0..nv).max_by(|&a, &b| d.weights[a * 24 + k].total_cmp(&d.weights[b * 24 + k])).unwrap();
+    for (k, jk) in j.iter().enumerate() {
+        let best = (0..nv)
+            .max_by(|&a, &b| d.weights[a * 24 + k].total_cmp(&d.weights[b * 24 + k]))
+            .unwrap();
         let top = d.weights[best * 24 + k];
-        eprintln!("joint {k}: max weight {top}");
         assert!(top > 0.5, "joint {k} never dominates a vertex ({top})");
-        let dist = dot(sub(v[best], j[k]), sub(v[best], j[k])).sqrt();
+        let dist = dot(sub(v[best], *jk), sub(v[best], *jk)).sqrt();
         assert!(dist < 0.25, "joint {k}: its strongest vertex is {dist} m away");
     }
 }
@@ -337,9 +354,13 @@ fn proportions_like_smpl() {
     assert!((1.55..1.80).contains(&(2.0 * xmax)), "arm span {}", 2.0 * xmax);
     // Pelvis near SMPL's, joints on the anatomically expected side and order.
     assert!(dot(sub(j[0], [0.0, -0.223, 0.026]), sub(j[0], [0.0, -0.223, 0.026])).sqrt() < 0.01);
-    for (l, r) in [(1, 2), (4, 5), (7, 8), (10, 11), (13, 14), (16, 17), (18, 19), (20, 21), (22, 23)] {
+    for (l, r) in
+        [(1, 2), (4, 5), (7, 8), (10, 11), (13, 14), (16, 17), (18, 19), (20, 21), (22, 23)]
+    {
         assert!(j[l][0] > 0.03 && j[r][0] < -0.03, "left/right joints {l}/{r}");
-        let mirror_err = ((j[l][0] + j[r][0]).abs()).max((j[l][1] - j[r][1]).abs()).max((j[l][2] - j[r][2]).abs());
+        let mirror_err = ((j[l][0] + j[r][0]).abs())
+            .max((j[l][1] - j[r][1]).abs())
+            .max((j[l][2] - j[r][2]).abs());
         assert!(mirror_err < 1e-3, "joints {l}/{r} not mirror images ({mirror_err})");
     }
     let y = |k: usize| j[k][1];
@@ -352,7 +373,8 @@ fn proportions_like_smpl() {
 
 fn extent(v: &[V3], c: usize, filter: impl Fn(&V3) -> bool) -> f64 {
     let sel: Vec<f64> = v.iter().filter(|p| filter(p)).map(|p| p[c]).collect();
-    sel.iter().copied().fold(f64::NEG_INFINITY, f64::max) - sel.iter().copied().fold(f64::INFINITY, f64::min)
+    sel.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        - sel.iter().copied().fold(f64::INFINITY, f64::min)
 }
 
 #[test]
@@ -361,7 +383,8 @@ fn shape_components_do_what_they_say() {
     let base = rest(&m, &[0.0; 10]);
     let height = |v: &[V3]| extent(v, 1, |_| true);
     let jb = m.rest_joints(&[0.0; 10]).unwrap();
-    let joint = |j: &[f32; 72], k: usize| [j[3 * k] as f64, j[3 * k + 1] as f64, j[3 * k + 2] as f64];
+    let joint =
+        |j: &[f32; 72], k: usize| [j[3 * k] as f64, j[3 * k + 1] as f64, j[3 * k + 2] as f64];
     let h0 = height(&base);
     // beta0: stature.
     let tall = rest(&m, &betas(0, 2.0));
@@ -372,7 +395,10 @@ fn shape_components_do_what_they_say() {
     let heavy = rest(&m, &betas(1, 2.0));
     let thin = rest(&m, &betas(1, -2.0));
     let vol = |v: &[V3]| signed_volume(v, m.faces());
-    assert!(vol(&heavy) > 1.25 * vol(&base) && vol(&thin) < 0.8 * vol(&base), "beta1 changes volume");
+    assert!(
+        vol(&heavy) > 1.25 * vol(&base) && vol(&thin) < 0.8 * vol(&base),
+        "beta1 changes volume"
+    );
     assert!(waist(&heavy) > waist(&base) + 0.03 && waist(&thin) < waist(&base) - 0.03);
     assert!((height(&heavy) - h0).abs() < 0.03, "beta1 keeps the height");
     // beta2: shoulders wider; beta3: hips wider.
@@ -395,7 +421,10 @@ fn shape_components_do_what_they_say() {
     assert!(joint(&m.rest_joints(&betas(6, 2.0)).unwrap(), 20)[0] - joint(&jb, 20)[0] < 0.005);
     // beta7: belly forward; beta8: chest deeper.
     let zmax = |v: &[V3], y0: f64, y1: f64| {
-        v.iter().filter(|p| p[1] > y0 && p[1] < y1 && p[0].abs() < 0.1).map(|p| p[2]).fold(f64::NEG_INFINITY, f64::max)
+        v.iter()
+            .filter(|p| p[1] > y0 && p[1] < y1 && p[0].abs() < 0.1)
+            .map(|p| p[2])
+            .fold(f64::NEG_INFINITY, f64::max)
     };
     assert!(zmax(&rest(&m, &betas(7, 2.0)), -0.2, -0.05) > zmax(&base, -0.2, -0.05) + 0.03);
     assert!(zmax(&rest(&m, &betas(8, 2.0)), 0.1, 0.2) > zmax(&base, 0.1, 0.2) + 0.015);
@@ -460,7 +489,10 @@ fn posed_meshes_are_finite_and_correctives_modest() {
     assert!((j[7][1] - j[4][1]) < -0.3, "shins down when sitting");
     let vol = signed_volume(&v, m.faces());
     let vol0 = signed_volume(&rest(&m, &[0.0; 10]), m.faces());
-    assert!((vol / vol0 - 1.0).abs() < 0.06, "sitting keeps the volume within 6% ({vol} vs {vol0})");
+    assert!(
+        (vol / vol0 - 1.0).abs() < 0.06,
+        "sitting keeps the volume within 6% ({vol} vs {vol0})"
+    );
 }
 
 #[test]

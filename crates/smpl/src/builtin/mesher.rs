@@ -136,7 +136,14 @@ fn sample_grid(sdf: &BodySdf, origin: V3, n: [usize; 3], h: f64) -> Vec<f64> {
             let mut out = Vec::new();
             for bj in 0..nb[1] {
                 for bi in 0..nb[0] {
-                    let c = add(origin, [(bi * B) as f64 * h + half, (bj * B) as f64 * h + half, (bk * B) as f64 * h + half]);
+                    let c = add(
+                        origin,
+                        [
+                            (bi * B) as f64 * h + half,
+                            (bj * B) as f64 * h + half,
+                            (bk * B) as f64 * h + half,
+                        ],
+                    );
                     let dc = sdf.eval(c);
                     let exact = dc.abs() < far;
                     for k in bk * B..((bk + 1) * B + 1).min(n[2]) {
@@ -144,7 +151,10 @@ fn sample_grid(sdf: &BodySdf, origin: V3, n: [usize; 3], h: f64) -> Vec<f64> {
                             for i in bi * B..((bi + 1) * B + 1).min(n[0]) {
                                 let id = i + n[0] * (j + n[1] * k);
                                 let value = if exact {
-                                    sdf.eval(add(origin, [i as f64 * h, j as f64 * h, k as f64 * h]))
+                                    sdf.eval(add(
+                                        origin,
+                                        [i as f64 * h, j as f64 * h, k as f64 * h],
+                                    ))
                                 } else {
                                     dc
                                 };

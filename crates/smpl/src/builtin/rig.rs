@@ -342,10 +342,10 @@ fn components() -> Vec<Component> {
     vec![
         Component::new().extra(stature_extra),
         Component::new()
-            .iso(0, 0.07)
-            .girth(1, [0.05, 0.08, 0.09])
+            .girth(0, [0.095, 0.0, 0.095])
+            .girth(1, [0.065, 0.085, 0.09])
             .iso(3, 0.11)
-            .iso(4, 0.05)
+            .iso(4, 0.06)
             .iso(6, 0.09)
             .iso(7, 0.02)
             .iso(9, 0.06)
@@ -375,7 +375,7 @@ fn components() -> Vec<Component> {
             .joint(20, [0.016, 0.0, 0.0])
             .joint(22, [0.016, 0.0, 0.0]),
         Component::new()
-            .girth(0, [0.07, 0.02, 0.03])
+            .girth(0, [0.07, 0.0, 0.03])
             .girth(1, [0.02, 0.03, 0.03])
             .joint(1, [0.010, 0.0, 0.0])
             .joint(4, [0.008, 0.0, 0.0])
@@ -415,12 +415,22 @@ pub(crate) fn shape_dirs(
     let normals = vertex_normals(mesh);
     let mut out = vec![0.0; mesh.verts.len() * 3 * nb];
     for (v, (&p, w)) in mesh.verts.iter().zip(weights).enumerate() {
-        // Per-part anchor parameter and radial offset.
+        // Per-part anchor parameter and radial offset: the offset from the core's axis,
+        // perpendicular to it (so girth never lengthens a part past its ends). The pelvis
+        // grows about the vertical body axis instead of its sideways core.
         let mut anchors = [(0.0, [0.0; 3]); NUM_JOINTS];
         for k in 0..NUM_JOINTS {
             if w[k] > 0.0 {
-                let t = segment_t(p, cores[k].a, cores[k].b);
-                anchors[k] = (t, sub(p, lerp(cores[k].a, cores[k].b, t)));
+                let core = &cores[k];
+                let t = segment_t(p, core.a, core.b);
+                let o = if k == 0 {
+                    [p[0], 0.0, p[2] - core.a[2]]
+                } else {
+                    let dir = core.dir();
+                    let o = sub(p, core.a);
+                    sub(o, scale(dir, dot(o, dir)))
+                };
+                anchors[k] = (t, o);
             }
         }
         for (l, comp) in comps.iter().enumerate() {
@@ -474,15 +484,15 @@ pub(crate) fn pose_dirs(
                 continue;
             }
             let n = normals[v];
-            for i in 0..3 {
-                for j in 0..3 {
-                    let mut coef = -c_in * n[i] * b[j];
+            for (i, &ni) in n.iter().enumerate() {
+                for (j, &bj) in b.iter().enumerate() {
+                    let mut coef = -c_in * ni * bj;
                     if i == j {
                         coef -= 0.5 * a_vol;
                     }
                     let e = (k - 1) * 9 + 3 * i + j;
-                    for c in 0..3 {
-                        out[(v * 3 + c) * np + e] = phi * coef * n[c];
+                    for (c, &nc) in n.iter().enumerate() {
+                        out[(v * 3 + c) * np + e] = phi * coef * nc;
                     }
                 }
             }
