@@ -176,7 +176,7 @@ impl SegmentationTarget {
         } else if y >= (h - 1) as f64 {
             (self.columns[base + h - 1][0], NONE)
         } else {
-            let r = y as usize; // floor, as 0 < y < h - 1
+            let r = y as u32 as usize; // floor, as 0 < y < h - 1
             (self.columns[base + r][0], self.columns[base + r + 1][1])
         };
         [a, b].into_iter().filter(|&k| k != NONE)
@@ -224,7 +224,8 @@ impl SegmentationTarget {
     /// Squared distance to pixel `(x, y)` is `(px - x)^2 + (py - y)^2`; for each column the
     /// nearest foreground row is one of two table entries, so the minimum is over columns of
     /// `(px - x)^2 + row term`. The scan starts from the EDT's answer at the pixel centre
-    /// nearest to `p` (a good candidate) and visits columns outwards from `px`, stopping once
+    /// nearest to `p` (a good candidate; the answer itself when that pixel is foreground and
+    /// `p` is inside its square) and visits columns outwards from `px`, stopping once
     /// `(px - x)^2` exceeds the best squared distance found.
     fn nearest_foreground(&self, p: [f64; 2]) -> Nearest {
         let mut best = Nearest::NONE;
@@ -234,10 +235,23 @@ impl SegmentationTarget {
         let (w, h) = (self.width(), self.height());
         // The pixel centre nearest to p, clamped to the grid (`as` truncates the non-negative
         // values, which is faster than `round`).
-        let qx = ((p[0] + 0.5).max(0.0) as usize).min(w - 1);
-        let qy = ((p[1] + 0.5).max(0.0) as usize).min(h - 1);
+        // Clamping first and casting to u32 keeps the conversion to one instruction.
+        let qx = (p[0] + 0.5).clamp(0.0, (w - 1) as f64) as u32 as usize;
+        let qy = (p[1] + 0.5).clamp(0.0, (h - 1) as f64) as u32 as usize;
         let seed = self.edt_nearest[qy * w + qx];
-        best.offer(squared_distance(p, self.fg_point(seed)), seed);
+        let s = self.fg_point(seed);
+        best.offer(squared_distance(p, s), seed);
+        // Fast path: p lies strictly inside the square of pixel q, which is the Voronoi cell of
+        // q among all pixel centres, so a foreground q is the unique nearest foreground pixel
+        // (the margin keeps the comparison clear of rounding; on the square's edge a neighbour
+        // could tie, and the scan below settles that).
+        const INSIDE: f64 = 0.5 - 1e-9;
+        if s == [qx as f64, qy as f64]
+            && (p[0] - s[0]).abs() < INSIDE
+            && (p[1] - s[1]).abs() < INSIDE
+        {
+            return best;
+        }
         // Which column-table entries can hold the nearest row: the last foreground row at or
         // above p (entry 0 at row r) and the first below it (entry 1 at row r + 1).
         let (r, above, below) = if p[1] <= 0.0 {
@@ -245,7 +259,7 @@ impl SegmentationTarget {
         } else if p[1] >= (h - 1) as f64 {
             (h - 1, true, false)
         } else {
-            (p[1] as usize, true, true) // `as` is floor here, as 0 < p[1] < h - 1
+            (p[1] as u32 as usize, true, true) // `as` is floor here, as 0 < p[1] < h - 1
         };
         let rb = if above { r + 1 } else { r };
         let column = |x: usize, dx2: f64, best: &mut Nearest| {

@@ -92,7 +92,7 @@ impl PointGrid {
         let (o, cell) = (self.origin[axis], self.cell);
         // Truncation is floor here (the value is clamped to be >= 0) and avoids a call to
         // `floor`.
-        ((x - o) / cell).clamp(0.0, f64::from(last)) as usize
+        ((x - o) / cell).clamp(0.0, f64::from(last)) as u32 as usize
     }
 
     /// The nearest of the points the grid was built over to `q`.
