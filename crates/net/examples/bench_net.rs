@@ -6,7 +6,9 @@
 use std::time::Instant;
 
 use mimalloc::MiMalloc;
-use mocap_net::{AdamConfig, InputSpec, NetConfig, Prediction, Preset, Regressor, SupervisionWeights};
+use mocap_net::{
+    AdamConfig, InputSpec, NetConfig, Prediction, Preset, Regressor, SupervisionWeights,
+};
 
 #[global_allocator]
 static GLOBAL: MiMalloc = MiMalloc;

@@ -13,17 +13,11 @@ use crate::{NetConfig, NetError, Regressor};
 const FORMAT: &str = "mocap-net/1";
 
 fn ck_err(path: &Path, message: impl Into<String>) -> NetError {
-    NetError::Checkpoint {
-        path: path.to_path_buf(),
-        message: message.into(),
-    }
+    NetError::Checkpoint { path: path.to_path_buf(), message: message.into() }
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> NetError {
-    NetError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    NetError::Io { path: path.to_path_buf(), source }
 }
 
 fn to_bytes(v: &[f32]) -> Vec<u8> {
@@ -52,9 +46,7 @@ fn config_of(path: &Path, bytes: &[u8]) -> Result<NetConfig, NetError> {
             ))
         }
     }
-    let cfg = info
-        .get("config")
-        .ok_or_else(|| ck_err(path, "metadata has no `config`"))?;
+    let cfg = info.get("config").ok_or_else(|| ck_err(path, "metadata has no `config`"))?;
     serde_json::from_str(cfg).map_err(|e| ck_err(path, format!("metadata `config`: {e}")))
 }
 
@@ -87,9 +79,7 @@ impl Regressor {
         ]);
         let bytes = safetensors::serialize(views, Some(meta))
             .map_err(|e| ck_err(path, format!("serialize: {e}")))?;
-        let file_name = path
-            .file_name()
-            .ok_or_else(|| ck_err(path, "path has no file name"))?;
+        let file_name = path.file_name().ok_or_else(|| ck_err(path, "path has no file name"))?;
         let mut tmp_name = std::ffi::OsString::from(".");
         tmp_name.push(file_name);
         tmp_name.push(format!(".tmp{}", std::process::id()));
@@ -151,9 +141,8 @@ impl Regressor {
         let st = SafeTensors::deserialize(bytes)
             .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
         let read = |name: &str, dims: &[usize]| -> Result<Vec<f32>, NetError> {
-            let t = st
-                .tensor(name)
-                .map_err(|_| ck_err(path, format!("missing tensor `{name}`")))?;
+            let t =
+                st.tensor(name).map_err(|_| ck_err(path, format!("missing tensor `{name}`")))?;
             if t.dtype() != Dtype::F32 || t.shape() != dims {
                 return Err(ck_err(
                     path,

@@ -50,13 +50,10 @@ impl Preset {
 impl std::str::FromStr for Preset {
     type Err = NetError;
     fn from_str(s: &str) -> Result<Self, NetError> {
-        Preset::ALL
-            .into_iter()
-            .find(|p| p.name() == s)
-            .ok_or_else(|| NetError::Config {
-                field: "preset",
-                message: format!("unknown preset `{s}`, expected one of paper, light, tiny"),
-            })
+        Preset::ALL.into_iter().find(|p| p.name() == s).ok_or_else(|| NetError::Config {
+            field: "preset",
+            message: format!("unknown preset `{s}`, expected one of paper, light, tiny"),
+        })
     }
 }
 
@@ -92,11 +89,7 @@ impl InputSpec {
 impl Default for InputSpec {
     /// RGB plus 24 heat maps (one per SMPL joint) at 128 x 128.
     fn default() -> Self {
-        Self {
-            rgb: true,
-            heatmaps: 24,
-            size: 128,
-        }
+        Self { rgb: true, heatmaps: 24, size: 128 }
     }
 }
 
@@ -152,9 +145,7 @@ impl Default for OutputScaling {
             pose_form: PoseForm::AxisAngle,
             pose: 1.0,
             betas: 1.0,
-            angles: AngleForm::Bounded {
-                max: [std::f32::consts::PI; 3],
-            },
+            angles: AngleForm::Bounded { max: [std::f32::consts::PI; 3] },
             trans: 1.0,
             focal_nominal: 500.0,
             focal_log_scale: 0.5,
@@ -204,7 +195,10 @@ impl NetConfig {
         if self.input.size == 0 || self.input.size % 32 != 0 {
             return bad(
                 "input.size",
-                format!("{} is not a positive multiple of 32 (5 stride-2 convolutions)", self.input.size),
+                format!(
+                    "{} is not a positive multiple of 32 (5 stride-2 convolutions)",
+                    self.input.size
+                ),
             );
         }
         let o = &self.output;
@@ -265,13 +259,7 @@ pub struct AdamConfig {
 
 impl Default for AdamConfig {
     fn default() -> Self {
-        Self {
-            lr: 1e-4,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            weight_decay: 0.0,
-        }
+        Self { lr: 1e-4, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
     }
 }
 
@@ -291,7 +279,9 @@ impl AdamConfig {
         } else {
             Err(NetError::Config {
                 field: "adam",
-                message: format!("{self:?}: need lr >= 0, betas in [0, 1), eps > 0, weight_decay >= 0"),
+                message: format!(
+                    "{self:?}: need lr >= 0, betas in [0, 1), eps > 0, weight_decay >= 0"
+                ),
             })
         }
     }

@@ -62,13 +62,7 @@ pub struct SupervisionWeights {
 
 impl Default for SupervisionWeights {
     fn default() -> Self {
-        Self {
-            pose: 1.0,
-            betas: 1.0,
-            angles: 1.0,
-            trans: 1.0,
-            focal: 1.0,
-        }
+        Self { pose: 1.0, betas: 1.0, angles: 1.0, trans: 1.0, focal: 1.0 }
     }
 }
 
@@ -104,23 +98,17 @@ pub(crate) fn decode(s: &OutputScaling, z: &[f32]) -> Prediction {
     }
     let trans = [z[o] * s.trans, z[o + 1] * s.trans];
     let focal = s.focal_nominal * (s.focal_log_scale * z[o + 2]).exp();
-    Prediction {
-        pose,
-        betas,
-        angles,
-        trans,
-        focal,
-    }
+    Prediction { pose, betas, angles, trans, focal }
 }
 
 /// vjp of [`decode`]: writes d loss / d z for one sample given d loss / d prediction.
 pub(crate) fn decode_vjp(s: &OutputScaling, z: &[f32], g: &PredictionGrad, dz: &mut [f32]) {
-    for i in 0..BODY_POSE_DIM {
-        dz[i] = g.pose[i] * s.pose;
+    for (d, v) in dz[..BODY_POSE_DIM].iter_mut().zip(&g.pose) {
+        *d = v * s.pose;
     }
     let mut o = BODY_POSE_DIM;
-    for i in 0..NUM_BETAS {
-        dz[o + i] = g.betas[i] * s.betas;
+    for (d, v) in dz[o..o + NUM_BETAS].iter_mut().zip(&g.betas) {
+        *d = v * s.betas;
     }
     o += NUM_BETAS;
     match s.angles {
@@ -249,11 +237,7 @@ mod tests {
 
     #[test]
     fn supervised_loss_gradient_matches_finite_differences() {
-        let w = SupervisionWeights {
-            pose: 0.5,
-            focal: 2.0,
-            ..Default::default()
-        };
+        let w = SupervisionWeights { pose: 0.5, focal: 2.0, ..Default::default() };
         let mut p = Prediction::zeros(480.0);
         let mut t = Prediction::zeros(520.0);
         for i in 0..BODY_POSE_DIM {
@@ -269,7 +253,8 @@ mod tests {
         pa.angles[0] += h;
         let mut pb = p.clone();
         pb.angles[0] -= h;
-        let fd = (supervised_loss(&w, &pa, &t).0 - supervised_loss(&w, &pb, &t).0) / (2.0 * h as f64);
+        let fd =
+            (supervised_loss(&w, &pa, &t).0 - supervised_loss(&w, &pb, &t).0) / (2.0 * h as f64);
         assert!((fd - g.angles[0] as f64).abs() < 1e-3, "{fd} {}", g.angles[0]);
         let mut pa = p.clone();
         pa.focal += 0.5;
@@ -281,7 +266,8 @@ mod tests {
         pa.pose[5] += h;
         let mut pb = p.clone();
         pb.pose[5] -= h;
-        let fd = (supervised_loss(&w, &pa, &t).0 - supervised_loss(&w, &pb, &t).0) / (2.0 * h as f64);
+        let fd =
+            (supervised_loss(&w, &pa, &t).0 - supervised_loss(&w, &pb, &t).0) / (2.0 * h as f64);
         assert!((fd - g.pose[5] as f64).abs() < 1e-4, "{fd} {}", g.pose[5]);
     }
 }

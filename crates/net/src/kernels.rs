@@ -134,36 +134,33 @@ impl ConvGeom {
 pub(crate) fn im2col(g: &ConvGeom, x: &[f32], col: &mut [f32]) {
     let (ho, wo, kkc, ci, k, s, pad) = (g.ho(), g.wo(), g.kkc(), g.ci, g.k, g.s, g.pad());
     let (h, w) = (g.h, g.w);
-    col[..g.out_rows() * kkc]
-        .par_chunks_mut(wo * kkc)
-        .enumerate()
-        .for_each(|(row_idx, rows)| {
-            let b = row_idx / ho;
-            let oy = row_idx % ho;
-            let img = &x[b * h * w * ci..(b + 1) * h * w * ci];
-            for ox in 0..wo {
-                let dst = &mut rows[ox * kkc..(ox + 1) * kkc];
-                for kh in 0..k {
-                    let iy = (oy * s + kh) as isize - pad as isize;
-                    let seg = &mut dst[kh * k * ci..(kh + 1) * k * ci];
-                    if iy < 0 || iy >= h as isize {
-                        seg.fill(0.0);
-                        continue;
-                    }
-                    let iy = iy as usize;
-                    let ix0 = (ox * s) as isize - pad as isize;
-                    // Contiguous run of valid kw positions.
-                    let lo = (-ix0).max(0) as usize;
-                    let hi = ((w as isize - ix0).min(k as isize)).max(0) as usize;
-                    seg[..lo * ci].fill(0.0);
-                    if hi > lo {
-                        let src0 = (iy * w + (ix0 + lo as isize) as usize) * ci;
-                        seg[lo * ci..hi * ci].copy_from_slice(&img[src0..src0 + (hi - lo) * ci]);
-                    }
-                    seg[hi.max(lo) * ci..].fill(0.0);
+    col[..g.out_rows() * kkc].par_chunks_mut(wo * kkc).enumerate().for_each(|(row_idx, rows)| {
+        let b = row_idx / ho;
+        let oy = row_idx % ho;
+        let img = &x[b * h * w * ci..(b + 1) * h * w * ci];
+        for ox in 0..wo {
+            let dst = &mut rows[ox * kkc..(ox + 1) * kkc];
+            for kh in 0..k {
+                let iy = (oy * s + kh) as isize - pad as isize;
+                let seg = &mut dst[kh * k * ci..(kh + 1) * k * ci];
+                if iy < 0 || iy >= h as isize {
+                    seg.fill(0.0);
+                    continue;
                 }
+                let iy = iy as usize;
+                let ix0 = (ox * s) as isize - pad as isize;
+                // Contiguous run of valid kw positions.
+                let lo = (-ix0).max(0) as usize;
+                let hi = ((w as isize - ix0).min(k as isize)).max(0) as usize;
+                seg[..lo * ci].fill(0.0);
+                if hi > lo {
+                    let src0 = (iy * w + (ix0 + lo as isize) as usize) * ci;
+                    seg[lo * ci..hi * ci].copy_from_slice(&img[src0..src0 + (hi - lo) * ci]);
+                }
+                seg[hi.max(lo) * ci..].fill(0.0);
             }
-        });
+        }
+    });
 }
 
 /// Sums the patch gradients `dcol` back onto the input gradient: `dx += col2im(dcol)`.
@@ -171,41 +168,38 @@ pub(crate) fn im2col(g: &ConvGeom, x: &[f32], col: &mut [f32]) {
 pub(crate) fn col2im_add(g: &ConvGeom, dcol: &[f32], dx: &mut [f32]) {
     let (ho, wo, kkc, ci, k, s, pad) = (g.ho(), g.wo(), g.kkc(), g.ci, g.k, g.s, g.pad());
     let (h, w) = (g.h, g.w);
-    dx[..g.in_len()]
-        .par_chunks_mut(w * ci)
-        .enumerate()
-        .for_each(|(row_idx, dst_row)| {
-            let b = row_idx / h;
-            let iy = row_idx % h;
-            for kh in 0..k {
-                let ty = iy + pad;
-                if ty < kh || (ty - kh) % s != 0 {
-                    continue;
-                }
-                let oy = (ty - kh) / s;
-                if oy >= ho {
-                    continue;
-                }
-                for ix in 0..w {
-                    let dst = &mut dst_row[ix * ci..(ix + 1) * ci];
-                    let tx = ix + pad;
-                    for kw in 0..k {
-                        if tx < kw || (tx - kw) % s != 0 {
-                            continue;
-                        }
-                        let ox = (tx - kw) / s;
-                        if ox >= wo {
-                            continue;
-                        }
-                        let r = (b * ho + oy) * wo + ox;
-                        let off = r * kkc + (kh * k + kw) * ci;
-                        for (d, v) in dst.iter_mut().zip(&dcol[off..off + ci]) {
-                            *d += *v;
-                        }
+    dx[..g.in_len()].par_chunks_mut(w * ci).enumerate().for_each(|(row_idx, dst_row)| {
+        let b = row_idx / h;
+        let iy = row_idx % h;
+        for kh in 0..k {
+            let ty = iy + pad;
+            if ty < kh || (ty - kh) % s != 0 {
+                continue;
+            }
+            let oy = (ty - kh) / s;
+            if oy >= ho {
+                continue;
+            }
+            for ix in 0..w {
+                let dst = &mut dst_row[ix * ci..(ix + 1) * ci];
+                let tx = ix + pad;
+                for kw in 0..k {
+                    if tx < kw || (tx - kw) % s != 0 {
+                        continue;
+                    }
+                    let ox = (tx - kw) / s;
+                    if ox >= wo {
+                        continue;
+                    }
+                    let r = (b * ho + oy) * wo + ox;
+                    let off = r * kkc + (kh * k + kw) * ci;
+                    for (d, v) in dst.iter_mut().zip(&dcol[off..off + ci]) {
+                        *d += *v;
                     }
                 }
             }
-        });
+        }
+    });
 }
 
 /// Convolution forward: `y (out_rows x co) = im2col(x) * w^T`. `col` is scratch space of at
@@ -242,6 +236,7 @@ pub(crate) fn conv_backward(
 
 /// Dense layer forward: `y (b x o) = x (b x i) * w^T + bias`, then LeakyReLU when `slope` is
 /// given.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn dense_forward(
     b: usize,
     i: usize,
@@ -256,15 +251,12 @@ pub(crate) fn dense_forward(
         // Matrix-vector products: one output feature per task, contiguous weight rows.
         for s in 0..b {
             let xs = &x[s * i..(s + 1) * i];
-            y[s * o..(s + 1) * o]
-                .par_chunks_mut(16)
-                .enumerate()
-                .for_each(|(chunk, ys)| {
-                    for (j, yv) in ys.iter_mut().enumerate() {
-                        let oo = chunk * 16 + j;
-                        *yv = dot(&w[oo * i..(oo + 1) * i], xs) + bias[oo];
-                    }
-                });
+            y[s * o..(s + 1) * o].par_chunks_mut(16).enumerate().for_each(|(chunk, ys)| {
+                for (j, yv) in ys.iter_mut().enumerate() {
+                    let oo = chunk * 16 + j;
+                    *yv = dot(&w[oo * i..(oo + 1) * i], xs) + bias[oo];
+                }
+            });
         }
     } else {
         for s in 0..b {
@@ -394,10 +386,7 @@ pub(crate) fn batch_stats(rows: usize, c: usize, x: &[f32], eps: f32) -> BnStats
     let var: Vec<f64> = sq.iter().map(|s| s / rows as f64).collect();
     BnStats {
         mean: mean.iter().map(|m| *m as f32).collect(),
-        inv_std: var
-            .iter()
-            .map(|v| (1.0 / (v + eps as f64).sqrt()) as f32)
-            .collect(),
+        inv_std: var.iter().map(|v| (1.0 / (v + eps as f64).sqrt()) as f32).collect(),
         batch_var: var.iter().map(|v| *v as f32).collect(),
     }
 }
@@ -417,12 +406,7 @@ pub(crate) fn bn_lrelu_forward(
 ) {
     // Fold into y = a * x + b per channel.
     let a: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
-    let bb: Vec<f32> = beta
-        .iter()
-        .zip(mean)
-        .zip(&a)
-        .map(|((b, m), a)| b - a * m)
-        .collect();
+    let bb: Vec<f32> = beta.iter().zip(mean).zip(&a).map(|((b, m), a)| b - a * m).collect();
     let rows_per = (16384 / c).max(1);
     y[..rows * c]
         .par_chunks_mut(rows_per * c)
@@ -479,22 +463,19 @@ pub(crate) fn bn_lrelu_backward(
     let mdzx: Vec<f32> = sum_dzx.iter().map(|s| (s / n) as f32).collect();
     let scale: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
     let rows_per = (16384 / c).max(1);
-    dx[..rows * c]
-        .par_chunks_mut(rows_per * c)
-        .enumerate()
-        .for_each(|(ch, dxs)| {
-            for (k, dxr) in dxs.chunks_exact_mut(c).enumerate() {
-                let r = ch * rows_per + k;
-                for j in 0..c {
-                    let (dz, xhat) = dz_at(r, j);
-                    dxr[j] += if batch_stats {
-                        scale[j] * (dz - mdz[j] - xhat * mdzx[j])
-                    } else {
-                        scale[j] * dz
-                    };
-                }
+    dx[..rows * c].par_chunks_mut(rows_per * c).enumerate().for_each(|(ch, dxs)| {
+        for (k, dxr) in dxs.chunks_exact_mut(c).enumerate() {
+            let r = ch * rows_per + k;
+            for j in 0..c {
+                let (dz, xhat) = dz_at(r, j);
+                dxr[j] += if batch_stats {
+                    scale[j] * (dz - mdz[j] - xhat * mdzx[j])
+                } else {
+                    scale[j] * dz
+                };
             }
-        });
+        }
+    });
 }
 
 /// Adam update (PyTorch semantics: bias-corrected moments, `eps` outside the square root,
@@ -582,8 +563,8 @@ pub(crate) mod reference {
                 Some((m, v)) => (m[j], v[j]),
                 None => {
                     let m = (0..rows).map(|r| x[r * c + j]).sum::<f64>() / rows as f64;
-                    let v = (0..rows).map(|r| (x[r * c + j] - m).powi(2)).sum::<f64>()
-                        / rows as f64;
+                    let v =
+                        (0..rows).map(|r| (x[r * c + j] - m).powi(2)).sum::<f64>() / rows as f64;
                     (m, v)
                 }
             };

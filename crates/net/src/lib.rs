@@ -51,7 +51,9 @@ mod model;
 mod ops;
 
 pub use checkpoint::read_config;
-pub use config::{AdamConfig, AngleForm, BnMode, InputSpec, NetConfig, OutputScaling, PoseForm, Preset};
+pub use config::{
+    AdamConfig, AngleForm, BnMode, InputSpec, NetConfig, OutputScaling, PoseForm, Preset,
+};
 pub use error::NetError;
 pub use head::{Prediction, PredictionGrad, SupervisionWeights, BODY_POSE_DIM, NUM_BETAS};
 pub use model::{Regressor, TrainForward};

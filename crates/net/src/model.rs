@@ -4,9 +4,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use dfdx::shapes::{Const, HasShape, Rank0, Rank1, Shape};
-use dfdx::tensor::{
-    Cpu, NoneTape, OwnedTape, PutTape, Tape, TensorFromVec,
-};
+use dfdx::tensor::{Cpu, NoneTape, OwnedTape, PutTape, Tape, TensorFromVec};
 use dfdx::tensor_ops::{Backward, ReshapeTo, SumTo};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -39,10 +37,7 @@ fn uniform(rng: &mut StdRng, n: usize, bound: f32) -> Vec<f32> {
 }
 
 fn dfdx_err(what: &str, e: dfdx::tensor::CpuError) -> NetError {
-    NetError::Tensor {
-        what: what.to_string(),
-        message: e.to_string(),
-    }
+    NetError::Tensor { what: what.to_string(), message: e.to_string() }
 }
 
 /// conv (no bias) + BatchNorm + LeakyReLU, `CO` output channels, `K x K` kernel, stride `S`.
@@ -75,8 +70,8 @@ impl<const CO: usize, const K: usize, const S: usize> ConvBn<CO, K, S> {
         first: bool,
         ctx: &Ctx,
     ) -> Result<(Act4<T>, Option<BnStats>), NetError> {
-        let y = ops::conv2d(x, &self.w, CO, K, S, &ctx.pool, !first)
-            .map_err(|e| dfdx_err(name, e))?;
+        let y =
+            ops::conv2d(x, &self.w, CO, K, S, &ctx.pool, !first).map_err(|e| dfdx_err(name, e))?;
         match norm {
             Norm::Batch => {
                 let (b, h, w, _) = *y.shape();
@@ -88,25 +83,32 @@ impl<const CO: usize, const K: usize, const S: usize> ConvBn<CO, K, S> {
                         width: w,
                     });
                 }
-                let (out, stats) =
-                    ops::bn_lrelu(y, &self.gamma, &self.beta, BnUse::Batch(ctx.eps), ctx.slope, &ctx.pool)
-                        .map_err(|e| dfdx_err(name, e))?;
+                let (out, stats) = ops::bn_lrelu(
+                    y,
+                    &self.gamma,
+                    &self.beta,
+                    BnUse::Batch(ctx.eps),
+                    ctx.slope,
+                    &ctx.pool,
+                )
+                .map_err(|e| dfdx_err(name, e))?;
                 Ok((out, Some(stats)))
             }
             Norm::Running => {
-                let inv: Vec<f32> = self
-                    .running_var
-                    .iter()
-                    .map(|v| 1.0 / (v + ctx.eps).sqrt())
-                    .collect();
+                let inv: Vec<f32> =
+                    self.running_var.iter().map(|v| 1.0 / (v + ctx.eps).sqrt()).collect();
                 let mode = BnUse::Fixed(&self.running_mean, &inv);
-                let (out, _) = ops::bn_lrelu(y, &self.gamma, &self.beta, mode, ctx.slope, &ctx.pool)
-                    .map_err(|e| dfdx_err(name, e))?;
+                let (out, _) =
+                    ops::bn_lrelu(y, &self.gamma, &self.beta, mode, ctx.slope, &ctx.pool)
+                        .map_err(|e| dfdx_err(name, e))?;
                 Ok((out, None))
             }
         }
     }
 }
+
+/// A taped activation and the batch statistics its BatchNorm used (if any).
+type TapedOut = (Act4<OwnedTape<f32, Cpu>>, Option<BnStats>);
 
 /// Object-safe view of a [`ConvBn`] (the ten layers have ten different types).
 pub(crate) trait ConvLayer: Send + Sync {
@@ -117,8 +119,13 @@ pub(crate) trait ConvLayer: Send + Sync {
         norm: Norm,
         first: bool,
         ctx: &Ctx,
-    ) -> Result<(Act4<OwnedTape<f32, Cpu>>, Option<BnStats>), NetError>;
-    fn fwd_none(&self, name: &str, x: Act4<NoneTape>, ctx: &Ctx) -> Result<Act4<NoneTape>, NetError>;
+    ) -> Result<TapedOut, NetError>;
+    fn fwd_none(
+        &self,
+        name: &str,
+        x: Act4<NoneTape>,
+        ctx: &Ctx,
+    ) -> Result<Act4<NoneTape>, NetError>;
     fn update_running(&mut self, stats: &BnStats, rows: usize, momentum: f32);
     fn visit<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a dyn ParamDyn)>);
     fn visit_mut<'a>(&'a mut self, prefix: &str, out: &mut Vec<(String, &'a mut dyn ParamDyn)>);
@@ -134,16 +141,22 @@ impl<const CO: usize, const K: usize, const S: usize> ConvLayer for ConvBn<CO, K
         norm: Norm,
         first: bool,
         ctx: &Ctx,
-    ) -> Result<(Act4<OwnedTape<f32, Cpu>>, Option<BnStats>), NetError> {
+    ) -> Result<TapedOut, NetError> {
         self.fwd(name, x, norm, first, ctx)
     }
-    fn fwd_none(&self, name: &str, x: Act4<NoneTape>, ctx: &Ctx) -> Result<Act4<NoneTape>, NetError> {
+    fn fwd_none(
+        &self,
+        name: &str,
+        x: Act4<NoneTape>,
+        ctx: &Ctx,
+    ) -> Result<Act4<NoneTape>, NetError> {
         Ok(self.fwd(name, x, Norm::Running, true, ctx)?.0)
     }
     fn update_running(&mut self, stats: &BnStats, rows: usize, momentum: f32) {
         let unbias = rows as f32 / (rows as f32 - 1.0);
         for j in 0..CO {
-            self.running_mean[j] = (1.0 - momentum) * self.running_mean[j] + momentum * stats.mean[j];
+            self.running_mean[j] =
+                (1.0 - momentum) * self.running_mean[j] + momentum * stats.mean[j];
             self.running_var[j] =
                 (1.0 - momentum) * self.running_var[j] + momentum * stats.batch_var[j] * unbias;
         }
@@ -241,7 +254,11 @@ pub(crate) struct Cnn<
 pub(crate) trait Backbone: Send + Sync {
     fn convs(&self) -> Vec<(String, &dyn ConvLayer)>;
     fn convs_mut(&mut self) -> Vec<(String, &mut dyn ConvLayer)>;
-    fn fc_tape(&self, x: Act2<OwnedTape<f32, Cpu>>, ctx: &Ctx) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError>;
+    fn fc_tape(
+        &self,
+        x: Act2<OwnedTape<f32, Cpu>>,
+        ctx: &Ctx,
+    ) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError>;
     fn fc_none(&self, x: Act2<NoneTape>, ctx: &Ctx) -> Result<Act2<NoneTape>, NetError>;
     fn visit_fc<'a>(&'a self, out: &mut Vec<(String, &'a dyn ParamDyn)>);
     fn visit_all_mut<'a>(&'a mut self, out: &mut Vec<(String, &'a mut dyn ParamDyn)>);
@@ -264,8 +281,14 @@ macro_rules! conv_list_mut {
     };
 }
 
-impl<const C1: usize, const C2: usize, const C3: usize, const C4: usize, const C5: usize, const F: usize>
-    Cnn<C1, C2, C3, C4, C5, F>
+impl<
+        const C1: usize,
+        const C2: usize,
+        const C3: usize,
+        const C4: usize,
+        const C5: usize,
+        const F: usize,
+    > Cnn<C1, C2, C3, C4, C5, F>
 {
     fn new(dev: &Cpu, cfg: &NetConfig) -> Result<Self, dfdx::tensor::CpuError> {
         let mut rng = StdRng::seed_from_u64(cfg.seed);
@@ -295,8 +318,14 @@ impl<const C1: usize, const C2: usize, const C3: usize, const C4: usize, const C
     }
 }
 
-impl<const C1: usize, const C2: usize, const C3: usize, const C4: usize, const C5: usize, const F: usize>
-    Backbone for Cnn<C1, C2, C3, C4, C5, F>
+impl<
+        const C1: usize,
+        const C2: usize,
+        const C3: usize,
+        const C4: usize,
+        const C5: usize,
+        const F: usize,
+    > Backbone for Cnn<C1, C2, C3, C4, C5, F>
 {
     fn convs(&self) -> Vec<(String, &dyn ConvLayer)> {
         conv_list!(self, 0, 1, 2, 3, 4)
@@ -304,7 +333,11 @@ impl<const C1: usize, const C2: usize, const C3: usize, const C4: usize, const C
     fn convs_mut(&mut self) -> Vec<(String, &mut dyn ConvLayer)> {
         conv_list_mut!(self.blocks, 0, 1, 2, 3, 4)
     }
-    fn fc_tape(&self, x: Act2<OwnedTape<f32, Cpu>>, ctx: &Ctx) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError> {
+    fn fc_tape(
+        &self,
+        x: Act2<OwnedTape<f32, Cpu>>,
+        ctx: &Ctx,
+    ) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError> {
         self.fc(x, ctx)
     }
     fn fc_none(&self, x: Act2<NoneTape>, ctx: &Ctx) -> Result<Act2<NoneTape>, NetError> {
@@ -316,12 +349,7 @@ impl<const C1: usize, const C2: usize, const C3: usize, const C4: usize, const C
         self.out.visit("out", out);
     }
     fn visit_all_mut<'a>(&'a mut self, out: &mut Vec<(String, &'a mut dyn ParamDyn)>) {
-        let Self {
-            blocks,
-            fc1,
-            fc2,
-            out: last,
-        } = self;
+        let Self { blocks, fc1, fc2, out: last } = self;
         let convs: Vec<(String, &'a mut dyn ConvLayer)> = conv_list_mut!(blocks, 0, 1, 2, 3, 4);
         for (name, c) in convs {
             c.visit_mut(&name, out);
@@ -376,9 +404,7 @@ pub struct TrainForward {
 
 impl std::fmt::Debug for TrainForward {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("TrainForward")
-            .field("batch", &self.predictions.len())
-            .finish()
+        f.debug_struct("TrainForward").field("batch", &self.predictions.len()).finish()
     }
 }
 
@@ -473,44 +499,31 @@ impl Regressor {
     fn input(&self, images: &[f32]) -> Result<(usize, Vec<f32>), NetError> {
         let n = self.cfg.input.sample_len();
         if images.is_empty() || images.len() % n != 0 {
-            return Err(NetError::InputLength {
-                got: images.len(),
-                sample_len: n,
-            });
+            return Err(NetError::InputLength { got: images.len(), sample_len: n });
         }
         if let Some(i) = images.iter().position(|v| !v.is_finite()) {
-            return Err(NetError::NonFinite {
-                what: format!("input value {i}"),
-            });
+            return Err(NetError::NonFinite { what: format!("input value {i}") });
         }
         let b = images.len() / n;
         let c = self.cfg.input.channels();
         let hw = self.cfg.input.size * self.cfg.input.size;
         let mut nhwc = vec![0.0f32; images.len()];
-        nhwc.par_chunks_mut(n)
-            .zip(images.par_chunks(n))
-            .for_each(|(dst, src)| {
-                for ch in 0..c {
-                    for p in 0..hw {
-                        dst[p * c + ch] = src[ch * hw + p];
-                    }
+        nhwc.par_chunks_mut(n).zip(images.par_chunks(n)).for_each(|(dst, src)| {
+            for ch in 0..c {
+                for p in 0..hw {
+                    dst[p * c + ch] = src[ch * hw + p];
                 }
-            });
+            }
+        });
         Ok((b, nhwc))
     }
 
     fn ctx(&self) -> Ctx {
-        Ctx {
-            pool: self.pool.clone(),
-            slope: self.cfg.leaky_slope,
-            eps: self.cfg.bn_eps,
-        }
+        Ctx { pool: self.pool.clone(), slope: self.cfg.leaky_slope, eps: self.cfg.bn_eps }
     }
 
     fn decode_all(&self, raw: &[f32]) -> Vec<Prediction> {
-        raw.chunks(self.num_raw_outputs())
-            .map(|z| head::decode(&self.cfg.output, z))
-            .collect()
+        raw.chunks(self.num_raw_outputs()).map(|z| head::decode(&self.cfg.output, z)).collect()
     }
 
     /// Raw outputs with frozen weights and running BatchNorm statistics (no tape).
@@ -519,10 +532,8 @@ impl Regressor {
         let s = self.cfg.input.size;
         let c = self.cfg.input.channels();
         let ctx = self.ctx();
-        let mut x: Act4<NoneTape> = self
-            .dev
-            .try_tensor_from_vec(x, (b, s, s, c))
-            .map_err(|e| dfdx_err("input", e))?;
+        let mut x: Act4<NoneTape> =
+            self.dev.try_tensor_from_vec(x, (b, s, s, c)).map_err(|e| dfdx_err("input", e))?;
         for (name, layer) in self.net.convs() {
             x = layer.fwd_none(&name, x, &ctx)?;
         }
@@ -549,10 +560,7 @@ impl Regressor {
             BnMode::BatchStats => Norm::Batch,
             BnMode::Frozen => Norm::Running,
         };
-        let x = self
-            .dev
-            .try_tensor_from_vec(x, (b, s, s, c))
-            .map_err(|e| dfdx_err("input", e))?;
+        let x = self.dev.try_tensor_from_vec(x, (b, s, s, c)).map_err(|e| dfdx_err("input", e))?;
         let mut x: Act4<OwnedTape<f32, Cpu>> = x.put_tape(OwnedTape::default());
         let mut stats = Vec::new();
         for (i, (name, layer)) in self.net.convs().into_iter().enumerate() {
@@ -568,9 +576,7 @@ impl Regressor {
         let out = self.net.fc_tape(flat, &ctx)?;
         let raw = out.as_vec();
         if let Some(i) = raw.iter().position(|v| !v.is_finite()) {
-            return Err(NetError::NonFinite {
-                what: format!("network output {i}"),
-            });
+            return Err(NetError::NonFinite { what: format!("network output {i}") });
         }
         if !stats.is_empty() {
             let m = self.cfg.bn_momentum;
@@ -579,12 +585,7 @@ impl Regressor {
             }
         }
         let predictions = self.decode_all(&raw);
-        Ok(TrainForward {
-            out,
-            raw,
-            predictions,
-            owner: self.id,
-        })
+        Ok(TrainForward { out, raw, predictions, owner: self.id })
     }
 
     /// Back-propagates `d loss / d raw outputs` (`batch x num_raw_outputs`) through the tape of
@@ -599,10 +600,7 @@ impl Regressor {
         }
         let shape = *fwd.out.shape();
         if d_raw.len() != shape.0 * shape.1 {
-            return Err(NetError::GradientLength {
-                got: d_raw.len(),
-                expected: shape.0 * shape.1,
-            });
+            return Err(NetError::GradientLength { got: d_raw.len(), expected: shape.0 * shape.1 });
         }
         let g = self
             .dev
@@ -637,7 +635,12 @@ impl Regressor {
                     expected: head::BODY_POSE_DIM + head::NUM_BETAS,
                 });
             }
-            head::decode_vjp(&self.cfg.output, &fwd.raw[i * n..(i + 1) * n], g, &mut d_raw[i * n..(i + 1) * n]);
+            head::decode_vjp(
+                &self.cfg.output,
+                &fwd.raw[i * n..(i + 1) * n],
+                g,
+                &mut d_raw[i * n..(i + 1) * n],
+            );
         }
         self.apply_raw_gradients(fwd, d_raw, adam)
     }
@@ -652,9 +655,7 @@ impl Regressor {
     ) -> Result<(), NetError> {
         adam.validate()?;
         if let Some(i) = d_raw.iter().position(|v| !v.is_finite()) {
-            return Err(NetError::NonFinite {
-                what: format!("upstream gradient {i}"),
-            });
+            return Err(NetError::NonFinite { what: format!("upstream gradient {i}") });
         }
         let mut grads = self.raw_gradients(fwd, d_raw)?;
         self.adam_step += 1;
@@ -707,9 +708,7 @@ impl Regressor {
         }
         let loss = total / targets.len() as f64;
         if !loss.is_finite() {
-            return Err(NetError::NonFinite {
-                what: "supervised loss".into(),
-            });
+            return Err(NetError::NonFinite { what: "supervised loss".into() });
         }
         self.apply_gradients(fwd, &grads, adam)?;
         Ok(loss)
@@ -726,11 +725,7 @@ mod tests {
 
     fn tiny(seed: u64) -> Regressor {
         let mut cfg = NetConfig::new(Preset::Tiny);
-        cfg.input = InputSpec {
-            rgb: true,
-            heatmaps: 2,
-            size: 32,
-        };
+        cfg.input = InputSpec { rgb: true, heatmaps: 2, size: 32 };
         cfg.output.angles = AngleForm::SinCos;
         cfg.seed = seed;
         Regressor::new(cfg).unwrap()
@@ -738,9 +733,7 @@ mod tests {
 
     fn images(net: &Regressor, b: usize, seed: u64) -> Vec<f32> {
         let mut rng = StdRng::seed_from_u64(seed);
-        (0..b * net.config().input.sample_len())
-            .map(|_| rng.gen_range(-1.0f32..1.0))
-            .collect()
+        (0..b * net.config().input.sample_len()).map(|_| rng.gen_range(-1.0f32..1.0)).collect()
     }
 
     /// The whole network in f64 from named parameter values (batch statistics).
@@ -806,11 +799,7 @@ mod tests {
         }
         let mut grads = net.raw_gradients(fwd, g.clone()).unwrap();
         let loss = |p: &HashMap<String, Vec<f64>>| -> f64 {
-            reference_forward(&net, p, &x64, b)
-                .iter()
-                .zip(&g)
-                .map(|(o, gg)| o * *gg as f64)
-                .sum()
+            reference_forward(&net, p, &x64, b).iter().zip(&g).map(|(o, gg)| o * *gg as f64).sum()
         };
         let mut checked = 0;
         for (name, p) in net.params() {
@@ -853,10 +842,7 @@ mod tests {
                 t
             })
             .collect();
-        let adam = AdamConfig {
-            lr: 3e-3,
-            ..AdamConfig::default()
-        };
+        let adam = AdamConfig { lr: 3e-3, ..AdamConfig::default() };
         let w = SupervisionWeights::default();
         let first = net.supervised_step(&imgs, &targets, &w, &adam).unwrap();
         let mut last = first;
@@ -902,11 +888,8 @@ mod tests {
         let before: f32 = net.infer(&imgs).unwrap().iter().map(|p| p.focal).sum();
         for _ in 0..5 {
             let fwd = net.forward_train(&imgs, BnMode::Frozen).unwrap();
-            let grads: Vec<PredictionGrad> = fwd
-                .predictions()
-                .iter()
-                .map(|_| Prediction::zeros(1.0))
-                .collect();
+            let grads: Vec<PredictionGrad> =
+                fwd.predictions().iter().map(|_| Prediction::zeros(1.0)).collect();
             net.apply_gradients(fwd, &grads, &AdamConfig { lr: 1e-3, ..Default::default() })
                 .unwrap();
         }

@@ -80,12 +80,7 @@ impl<S: Shape> Param<S> {
     pub fn new(dev: &Cpu, shape: S, data: Vec<f32>) -> Result<Self, CpuError> {
         let n = data.len();
         let tensor = dev.try_tensor_from_vec(data.clone(), shape)?;
-        Ok(Self {
-            tensor,
-            value: Arc::new(data),
-            m: vec![0.0; n],
-            v: vec![0.0; n],
-        })
+        Ok(Self { tensor, value: Arc::new(data), m: vec![0.0; n], v: vec![0.0; n] })
     }
 }
 
@@ -104,8 +99,12 @@ pub(crate) trait ParamDyn {
     #[cfg_attr(not(test), allow(dead_code))]
     fn grad(&self, grads: &mut Gradients<f32, Cpu>) -> Result<Vec<f32>, CpuError>;
     /// One Adam step with the gradient recorded in `grads` (none recorded: no change).
-    fn adam(&mut self, grads: &mut Gradients<f32, Cpu>, cfg: &crate::AdamConfig, t: u64)
-        -> Result<(), CpuError>;
+    fn adam(
+        &mut self,
+        grads: &mut Gradients<f32, Cpu>,
+        cfg: &crate::AdamConfig,
+        t: u64,
+    ) -> Result<(), CpuError>;
 }
 
 impl<S: Shape> ParamDyn for Param<S> {
@@ -183,15 +182,7 @@ pub(crate) fn conv2d<T: Tape<f32, Cpu>, S: Shape>(
     input_grad: bool,
 ) -> Result<Act4<T>, CpuError> {
     let (b, h, wd, ci) = *x.shape();
-    let g = ConvGeom {
-        batch: b,
-        h,
-        w: wd,
-        ci,
-        co,
-        k,
-        s,
-    };
+    let g = ConvGeom { batch: b, h, w: wd, ci, co, k, s };
     if w.value.len() != g.w_len() {
         return Err(CpuError::WrongNumElements);
     }
@@ -210,16 +201,8 @@ pub(crate) fn conv2d<T: Tape<f32, Cpu>, S: Shape>(
             let gy = take_grad!(grads, out_g);
             let mut gw = take_grad!(grads, w_g);
             let mut col = pool.take(g.out_rows() * g.kkc());
-            let mut dcol = if input_grad {
-                pool.take(g.out_rows() * g.kkc())
-            } else {
-                Vec::new()
-            };
-            let gx = if input_grad {
-                Some(grads.get_or_alloc_mut(&x_g)?)
-            } else {
-                None
-            };
+            let mut dcol = if input_grad { pool.take(g.out_rows() * g.kkc()) } else { Vec::new() };
+            let gx = if input_grad { Some(grads.get_or_alloc_mut(&x_g)?) } else { None };
             kernels::conv_backward(
                 &g,
                 &xv,
@@ -273,11 +256,7 @@ pub(crate) fn bn_lrelu<T: Tape<f32, Cpu>, S: Shape>(
     let (stats, batch) = match mode {
         BnUse::Batch(eps) => (kernels::batch_stats(rows, c, &xv, eps), true),
         BnUse::Fixed(mean, inv_std) => (
-            BnStats {
-                mean: mean.to_vec(),
-                inv_std: inv_std.to_vec(),
-                batch_var: Vec::new(),
-            },
+            BnStats { mean: mean.to_vec(), inv_std: inv_std.to_vec(), batch_var: Vec::new() },
             false,
         ),
     };
@@ -295,7 +274,8 @@ pub(crate) fn bn_lrelu<T: Tape<f32, Cpu>, S: Shape>(
     );
     let out = x.device().try_tensor_from_vec(y, shape)?;
     if T::OWNS_TAPE {
-        let (x_g, g_g, b_g, out_g) = (x.ghost(), gamma.tensor.ghost(), beta.tensor.ghost(), out.ghost());
+        let (x_g, g_g, b_g, out_g) =
+            (x.ghost(), gamma.tensor.ghost(), beta.tensor.ghost(), out.ghost());
         let (gv, bv) = (gamma.value.clone(), beta.value.clone());
         let (mean, inv_std) = (stats.mean.clone(), stats.inv_std.clone());
         let pool = pool.clone();
@@ -305,8 +285,19 @@ pub(crate) fn bn_lrelu<T: Tape<f32, Cpu>, S: Shape>(
             let mut dbeta = take_grad!(grads, b_g);
             let gx = grads.get_or_alloc_mut(&x_g)?;
             kernels::bn_lrelu_backward(
-                rows, c, &xv, &mean, &inv_std, &gv, &bv, slope, batch, &gy, &mut dgamma,
-                &mut dbeta, gx,
+                rows,
+                c,
+                &xv,
+                &mean,
+                &inv_std,
+                &gv,
+                &bv,
+                slope,
+                batch,
+                &gy,
+                &mut dgamma,
+                &mut dbeta,
+                gx,
             );
             restore_grad!(grads, g_g, dgamma);
             restore_grad!(grads, b_g, dbeta);
@@ -339,25 +330,18 @@ pub(crate) fn dense<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
     let xv = read(&x, pool);
     let mut y = vec![0.0f32; b * o];
     kernels::dense_forward(b, i, o, &xv, &w.value, &bias.value, slope, &mut y);
-    let keep_y = if T::OWNS_TAPE && slope.is_some() {
-        y.clone()
-    } else {
-        Vec::new()
-    };
+    let keep_y = if T::OWNS_TAPE && slope.is_some() { y.clone() } else { Vec::new() };
     let out = x.device().try_tensor_from_vec(y, (b, o))?;
     if T::OWNS_TAPE {
-        let (x_g, w_g, b_g, out_g) = (x.ghost(), w.tensor.ghost(), bias.tensor.ghost(), out.ghost());
+        let (x_g, w_g, b_g, out_g) =
+            (x.ghost(), w.tensor.ghost(), bias.tensor.ghost(), out.ghost());
         let wv = w.value.clone();
         let pool = pool.clone();
         tape.add_backward_op(move |grads| {
             let gy = take_grad!(grads, out_g);
             let mut dw = take_grad!(grads, w_g);
             let mut db = take_grad!(grads, b_g);
-            let gx = if input_grad {
-                Some(grads.get_or_alloc_mut(&x_g)?)
-            } else {
-                None
-            };
+            let gx = if input_grad { Some(grads.get_or_alloc_mut(&x_g)?) } else { None };
             kernels::dense_backward(
                 b,
                 i,
@@ -418,10 +402,7 @@ mod tests {
         let scale = numeric.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-6);
         for (i, (a, n)) in analytic.iter().zip(numeric).enumerate() {
             let err = (*a as f64 - n).abs();
-            assert!(
-                err <= rel * scale,
-                "{what}[{i}]: analytic {a} numeric {n} (scale {scale})"
-            );
+            assert!(err <= rel * scale, "{what}[{i}]: analytic {a} numeric {n} (scale {scale})");
         }
     }
 
@@ -531,7 +512,11 @@ mod tests {
 
     #[test]
     fn dense_matches_reference_and_finite_differences() {
-        for (b, i, o, slope, seed) in [(1usize, 37usize, 20usize, Some(0.05f32), 21u64), (5, 70, 90, None, 22), (8, 40, 33, Some(0.1), 23)] {
+        for (b, i, o, slope, seed) in [
+            (1usize, 37usize, 20usize, Some(0.05f32), 21u64),
+            (5, 70, 90, None, 22),
+            (8, 40, 33, Some(0.1), 23),
+        ] {
             let dev = Cpu::default();
             let pool = Arc::new(Pool::default());
             let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
@@ -547,7 +532,12 @@ mod tests {
             let s64 = slope.map(|s| s as f64);
             let (x64, w64, b64) = (f64v(&xv), f64v(&wv), f64v(&bv));
             let yv = y.as_vec();
-            assert_close("dense value", &yv, &reference::dense(b, i, o, &x64, &w64, &b64, s64), 1e-5);
+            assert_close(
+                "dense value",
+                &yv,
+                &reference::dense(b, i, o, &x64, &w64, &b64, s64),
+                1e-5,
+            );
             let gyt = dev.tensor_from_vec(gy.clone(), (b, o));
             let mut grads = (y * gyt).sum::<dfdx::shapes::Rank0, _>().backward();
             let gx = grads.get_or_alloc_mut(&x_id).unwrap().to_vec();
@@ -556,9 +546,12 @@ mod tests {
             let ix: Vec<usize> = (0..b * i).collect();
             let iw = sample_idx(&mut rng, o * i, 80);
             let ib: Vec<usize> = (0..o).collect();
-            let nx = fd(&|p| dotf(&reference::dense(b, i, o, p, &w64, &b64, s64), &gy), &x64, &ix, 1e-6);
-            let nw = fd(&|p| dotf(&reference::dense(b, i, o, &x64, p, &b64, s64), &gy), &w64, &iw, 1e-6);
-            let nb = fd(&|p| dotf(&reference::dense(b, i, o, &x64, &w64, p, s64), &gy), &b64, &ib, 1e-6);
+            let nx =
+                fd(&|p| dotf(&reference::dense(b, i, o, p, &w64, &b64, s64), &gy), &x64, &ix, 1e-6);
+            let nw =
+                fd(&|p| dotf(&reference::dense(b, i, o, &x64, p, &b64, s64), &gy), &w64, &iw, 1e-6);
+            let nb =
+                fd(&|p| dotf(&reference::dense(b, i, o, &x64, &w64, p, s64), &gy), &b64, &ib, 1e-6);
             assert_close("dense dx", &gx, &nx, 1e-4);
             let aw: Vec<f32> = iw.iter().map(|&k| gw[k]).collect();
             assert_close("dense dw", &aw, &nw, 1e-4);

@@ -1,5 +1,7 @@
 //! Checkpoints: bit-exact round trip, wrong preset / settings, malformed files.
 
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] functions
+
 use mocap_net::{
     read_config, AdamConfig, BnMode, InputSpec, NetConfig, NetError, Prediction, Preset, Regressor,
     SupervisionWeights,
@@ -29,8 +31,13 @@ fn save_load_round_trip_is_bit_exact() {
     // Train a little so weights and running statistics differ from the initialisation.
     let targets = vec![Prediction::zeros(450.0); 4];
     for _ in 0..3 {
-        net.supervised_step(&imgs, &targets, &SupervisionWeights::default(), &AdamConfig::default())
-            .unwrap();
+        net.supervised_step(
+            &imgs,
+            &targets,
+            &SupervisionWeights::default(),
+            &AdamConfig::default(),
+        )
+        .unwrap();
     }
     let path = dir().join("tiny.safetensors");
     net.save(&path).unwrap();
@@ -89,8 +96,9 @@ fn malformed_files_are_errors() {
     let missing = d.join("missing.safetensors");
     assert!(matches!(Regressor::load(&missing), Err(NetError::Io { .. })));
     // A valid safetensors file without our metadata.
-    let bytes = safetensors::serialize(Vec::<(String, safetensors::tensor::TensorView)>::new(), None)
-        .unwrap();
+    let bytes =
+        safetensors::serialize(Vec::<(String, safetensors::tensor::TensorView)>::new(), None)
+            .unwrap();
     let bare = d.join("bare.safetensors");
     std::fs::write(&bare, bytes).unwrap();
     let msg = Regressor::load(&bare).unwrap_err().to_string();
