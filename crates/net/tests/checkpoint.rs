@@ -17,8 +17,9 @@ fn images(cfg: &NetConfig, b: usize) -> Vec<f32> {
     (0..b * cfg.input.sample_len()).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect()
 }
 
-fn dir() -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("mocap-net-ck-{}", std::process::id()));
+/// A fresh directory per test (tests run in parallel).
+fn dir(test: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("mocap-net-ck-{}-{test}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d
 }
@@ -39,7 +40,7 @@ fn save_load_round_trip_is_bit_exact() {
         )
         .unwrap();
     }
-    let path = dir().join("tiny.safetensors");
+    let path = dir("round_trip").join("tiny.safetensors");
     net.save(&path).unwrap();
     let leftovers: Vec<_> = std::fs::read_dir(path.parent().unwrap())
         .unwrap()
@@ -71,7 +72,7 @@ fn save_load_round_trip_is_bit_exact() {
 fn wrong_preset_or_settings_is_a_clear_error() {
     let cfg = tiny_cfg();
     let net = Regressor::new(cfg).unwrap();
-    let path = dir().join("tiny_for_light.safetensors");
+    let path = dir("wrong_preset").join("tiny_for_light.safetensors");
     net.save(&path).unwrap();
     let mut light_cfg = NetConfig::new(Preset::Light);
     light_cfg.input = cfg.input;
@@ -89,7 +90,7 @@ fn wrong_preset_or_settings_is_a_clear_error() {
 
 #[test]
 fn malformed_files_are_errors() {
-    let d = dir();
+    let d = dir("malformed");
     let junk = d.join("junk.safetensors");
     std::fs::write(&junk, b"definitely not safetensors").unwrap();
     assert!(matches!(Regressor::load(&junk), Err(NetError::Checkpoint { .. })));
