@@ -11,11 +11,14 @@
 
 pub mod error;
 pub mod format;
+pub mod generate;
 pub mod keypoints;
 pub mod motion;
 pub mod noise;
 pub mod rng;
 pub mod rot;
 pub mod sampling;
+pub mod surreal;
+pub mod video;
 
 pub use error::{DataError, Result};

@@ -67,7 +67,7 @@ impl Default for CameraRanges {
     fn default() -> Self {
         Self {
             image_size: (320, 240),
-            distance: (4.5, 7.5),
+            distance: (3.0, 6.0),
             height: (-0.3, 0.8),
             yaw: (-std::f32::consts::PI, std::f32::consts::PI),
             focal: (300.0, 420.0),
