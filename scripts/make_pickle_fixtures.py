@@ -5,7 +5,9 @@ Writes crates/smpl/tests/data/pickle/: tiny.npz (the reference, np.savez) and th
 as pickles of protocols 0-5, a Python-2-style protocol-2 pickle (byte strings as BINSTRING,
 numpy.core / scipy.sparse.csc / copy_reg names, like the official SMPL files), a variant with a
 csr J_regressor, big-endian and Fortran-ordered arrays and odd index dtypes, and a file whose
-shapedirs is wrapped in a (stand-in) chumpy.ch.Ch object.
+shapedirs is wrapped in a (stand-in) chumpy.ch.Ch object; and tiny_sparse_jreg.npz, an npz
+whose J_regressor is a scipy csc matrix stored as a pickled object array (what np.savez makes of
+the .pkl dict).
 """
 import io
 import os
@@ -121,6 +123,8 @@ def main():
         pickle.dump(odd, fh, protocol=2)
     with open(os.path.join(OUT, 'tiny_chumpy.pkl'), 'wb') as fh:
         fh.write(chumpy_like(m))
+    # np.savez of the .pkl-style dict: J_regressor becomes a pickled object array.
+    np.savez(os.path.join(OUT, 'tiny_sparse_jreg.npz'), **with_sparse(m))
     for name in sorted(os.listdir(OUT)):
         print(name, os.path.getsize(os.path.join(OUT, name)))
 

@@ -436,7 +436,17 @@ fn wrong_dtypes_are_named() {
     let mut members = arrays.members("<f8", "<i8");
     replace(&mut members, "weights", npy("|O", false, &[298, 24], b"\x80\x02N."));
     write_npz(&path, &members, false);
-    assert_bad(&BodyModel::from_npz(&path).unwrap_err(), "weights", "objects", &path);
+    assert_bad(&BodyModel::from_npz(&path).unwrap_err(), "weights", "found None", &path);
+    // An object member whose pickle is garbage.
+    let mut members = arrays.members("<f8", "<i8");
+    replace(&mut members, "weights", npy("|O", false, &[], b"\x80\x02\xff"));
+    write_npz(&path, &members, false);
+    assert_bad(
+        &BodyModel::from_npz(&path).unwrap_err(),
+        "weights",
+        "pickled data is invalid",
+        &path,
+    );
 }
 
 #[test]
@@ -595,6 +605,14 @@ fn every_pickle_flavour_gives_the_npz_model() {
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(got.data(), want.data(), "{name}");
     }
+}
+
+#[test]
+fn npz_with_a_pickled_sparse_j_regressor_loads() {
+    // np.savez of the .pkl dict: J_regressor is a 0-d object array holding a csc_matrix.
+    let want = BodyModel::from_npz(pickle_path("tiny.npz")).unwrap();
+    let got = BodyModel::from_npz(pickle_path("tiny_sparse_jreg.npz")).unwrap();
+    assert_eq!(got.data(), want.data());
 }
 
 #[test]

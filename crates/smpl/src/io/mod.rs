@@ -278,7 +278,9 @@ impl BodyModel {
     ///
     /// Float arrays may be `f4` or `f8` (rounded to `f32`), index arrays (`f`, `kintree_table`)
     /// any integer dtype or integral floats; either byte order, C or Fortran order.
-    /// `J_regressor` must be dense. Keys other than the seven SMPL arrays are ignored.
+    /// `J_regressor` may be dense, or a scipy sparse matrix stored as a pickled object array
+    /// (what `np.savez` makes of the `.pkl` dict; the pickle is interpreted, never executed).
+    /// Keys other than the seven SMPL arrays are ignored.
     pub fn from_npz(path: impl AsRef<Path>) -> Result<Self> {
         Self::from_npz_with(path, &LoadOptions::default())
     }

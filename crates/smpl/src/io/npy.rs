@@ -235,7 +235,26 @@ fn parse_header(text: &[u8]) -> Result<(String, bool, Vec<u64>), String> {
 }
 
 /// Decodes one `.npy` file held in memory.
+#[cfg(test)]
 pub(crate) fn decode(bytes: &[u8]) -> Result<RawArray, String> {
+    let h = parse(bytes)?;
+    from_raw(&h.descr, &h.shape, h.fortran, &bytes[h.data_start..])
+}
+
+/// The header of a `.npy` file.
+pub(crate) struct Header {
+    /// numpy type string.
+    pub descr: String,
+    /// Whether the data is in Fortran order.
+    pub fortran: bool,
+    /// Dimensions.
+    pub shape: Vec<u64>,
+    /// Offset of the data after the header.
+    pub data_start: usize,
+}
+
+/// Parses the header of a `.npy` file held in memory.
+pub(crate) fn parse(bytes: &[u8]) -> Result<Header, String> {
     if bytes.len() < 10 || &bytes[..6] != MAGIC {
         return Err(if bytes.len() < 10 && MAGIC.starts_with(&bytes[..bytes.len().min(6)]) {
             "truncated .npy header".into()
@@ -261,7 +280,7 @@ pub(crate) fn decode(bytes: &[u8]) -> Result<RawArray, String> {
         return Err("truncated .npy header".into());
     }
     let (descr, fortran, shape) = parse_header(&bytes[text_start..data_start])?;
-    from_raw(&descr, &shape, fortran, &bytes[data_start..])
+    Ok(Header { descr, fortran, shape, data_start })
 }
 
 /// Builds an array from a numpy type string, a shape and raw element bytes (as in a pickled

@@ -1,6 +1,6 @@
 //! `.npz` archives: a zip of `.npy` members named `<key>.npy`.
 
-use super::{bad_array, format_error, npy, ArraySource, RawArray};
+use super::{bad_array, format_error, npy, pkl, ArraySource, RawArray};
 use crate::error::{Result, SmplError};
 use crate::model::{ModelData, NUM_POSE_BLEND};
 use mocap_types::NUM_JOINTS;
@@ -68,7 +68,15 @@ impl ArraySource for NpzSource {
             .ok_or_else(|| SmplError::MissingKey { path: self.path.clone(), key: key.to_string() })?
             .to_string();
         let bytes = self.read_member(key, &name)?;
-        npy::decode(&bytes).map_err(|m| bad_array(&self.path, key, m))
+        let h = npy::parse(&bytes).map_err(|m| bad_array(&self.path, key, m))?;
+        let data = &bytes[h.data_start..];
+        if h.descr.ends_with('O') {
+            // An object array: `np.savez` of a dict holding e.g. a scipy sparse J_regressor
+            // stores a pickle of the array here. Interpret it like a .pkl (never executed).
+            return pkl::object_array(&self.path, key, data);
+        }
+        npy::from_raw(&h.descr, &h.shape, h.fortran, data)
+            .map_err(|m| bad_array(&self.path, key, m))
     }
 }
 

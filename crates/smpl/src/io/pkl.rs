@@ -677,6 +677,30 @@ pub(crate) struct PklSource {
     root: Vec<(Value, Value)>,
 }
 
+/// Runs a pickle held in memory; returns the object arena and the root value.
+fn interpret(data: &[u8]) -> PResult<(Vec<Obj>, Value)> {
+    let mut m = Machine {
+        data,
+        pos: 0,
+        stack: Vec::new(),
+        marks: Vec::new(),
+        memo: HashMap::new(),
+        arena: Vec::new(),
+    };
+    let root = m.run()?;
+    Ok((m.arena, root))
+}
+
+/// The array inside an `.npy` member of object dtype (`payload` is the pickle after the npy
+/// header): a numpy object array holding one array-like object, such as a scipy sparse matrix.
+pub(crate) fn object_array(path: &Path, key: &str, payload: &[u8]) -> Result<RawArray> {
+    let (arena, root) = interpret(payload).map_err(|e| {
+        bad_array(path, key, format!("object array whose pickled data is invalid: {e}"))
+    })?;
+    let src = PklSource { path: path.to_path_buf(), arena, root: Vec::new() };
+    src.to_array(key, &root, 0)
+}
+
 /// How to convert a chumpy-wrapped SMPL file (printed in the error).
 const CHUMPY_RECIPE: &str = "this file stores chumpy objects (original SMPL 1.0 .pkl). Convert it once in Python with chumpy installed: python -c \"import pickle, numpy as np; d = pickle.load(open('IN.pkl', 'rb'), encoding='latin1'); np.savez('OUT.npz', **{k: np.asarray(v.toarray() if hasattr(v, 'toarray') else getattr(v, 'r', v)) for k, v in d.items() if k in ('v_template', 'shapedirs', 'posedirs', 'J_regressor', 'weights', 'kintree_table', 'f')})\" and load OUT.npz";
 
@@ -692,17 +716,8 @@ impl PklSource {
             ));
         }
         let data = std::fs::read(path).map_err(io_err)?;
-        let mut m = Machine {
-            data: &data,
-            pos: 0,
-            stack: Vec::new(),
-            marks: Vec::new(),
-            memo: HashMap::new(),
-            arena: Vec::new(),
-        };
-        let root =
-            m.run().map_err(|e| format_error(path, format!("not a valid SMPL pickle: {e}")))?;
-        let Machine { mut arena, .. } = m;
+        let (mut arena, root) = interpret(&data)
+            .map_err(|e| format_error(path, format!("not a valid SMPL pickle: {e}")))?;
         let entries = match root {
             Value::Ref(i) => match &mut arena[i] {
                 Obj::Dict(entries) | Obj::Call { entries, .. } if !entries.is_empty() => {
@@ -760,8 +775,9 @@ impl PklSource {
         func
     }
 
-    /// Converts the value under `key` to an array.
-    fn to_array(&self, key: &str, v: &Value) -> Result<RawArray> {
+    /// Converts the value under `key` to an array; `depth` counts the object arrays unwrapped
+    /// on the way (bounded, so cyclic input cannot recurse forever).
+    fn to_array(&self, key: &str, v: &Value, depth: usize) -> Result<RawArray> {
         let Some(Obj::Call { func, args, state, .. }) = self.obj(v) else {
             return Err(self.bad(key, format!("expected a numpy array, found {}", v.kind())));
         };
@@ -774,14 +790,14 @@ impl PklSource {
                 .as_ref()
                 .or_else(|| args.get(2))
                 .ok_or_else(|| self.bad(key, format!("{class} without a state")))?;
-            return self.sparse_to_dense(key, class, state);
+            return self.sparse_to_dense(key, class, state, depth);
         }
-        self.plain_array(key, v)
+        self.plain_array(key, v, depth)
     }
 
     /// Converts a pickled numpy array (protocols 0-4: `_reconstruct` + state; protocol 5:
     /// `_frombuffer`).
-    fn plain_array(&self, key: &str, v: &Value) -> Result<RawArray> {
+    fn plain_array(&self, key: &str, v: &Value, depth: usize) -> Result<RawArray> {
         let Some(Obj::Call { func, args, state, .. }) = self.obj(v) else {
             return Err(self.bad(key, format!("expected a numpy array, found {}", v.kind())));
         };
@@ -790,7 +806,7 @@ impl PklSource {
         {
             let state =
                 state.as_ref().ok_or_else(|| self.bad(key, "numpy array without a state"))?;
-            return self.ndarray(key, state);
+            return self.ndarray(key, state, depth);
         }
         if func.is("numpy.core.numeric", "_frombuffer")
             || func.is("numpy._core.numeric", "_frombuffer")
@@ -836,7 +852,7 @@ impl PklSource {
     }
 
     /// A numpy array from its `__setstate__` tuple `([version,] shape, dtype, is_fortran, data)`.
-    fn ndarray(&self, key: &str, state: &Value) -> Result<RawArray> {
+    fn ndarray(&self, key: &str, state: &Value, depth: usize) -> Result<RawArray> {
         let bad = |m: &str| self.bad(key, format!("malformed pickled numpy array: {m}"));
         let st = self.tuple(state).ok_or_else(|| bad("the state is not a tuple"))?;
         let st = match st.len() {
@@ -877,6 +893,13 @@ impl PklSource {
                     owned = latin1(text).ok_or_else(|| bad("the data string is not latin-1"))?;
                     &owned
                 }
+                // An object array holding a single object (e.g. a sparse matrix saved with
+                // np.savez): use that object.
+                Some(Obj::List(items))
+                    if items.len() == 1 && shape.iter().product::<u64>() == 1 && depth < 4 =>
+                {
+                    return self.to_array(key, &items[0], depth + 1);
+                }
                 Some(Obj::List(_)) => {
                     return Err(
                         self.bad(key, format!("is an object array ('{descr}'); expected numbers"))
@@ -916,7 +939,13 @@ impl PklSource {
 
     /// Densifies a pickled scipy `csc_matrix` / `csr_matrix` (duplicates are summed like
     /// scipy's `todense`).
-    fn sparse_to_dense(&self, key: &str, class: &Global, state: &Value) -> Result<RawArray> {
+    fn sparse_to_dense(
+        &self,
+        key: &str,
+        class: &Global,
+        state: &Value,
+        depth: usize,
+    ) -> Result<RawArray> {
         let bad = |m: String| self.bad(key, format!("malformed {class}: {m}"));
         let csc = match &*class.name {
             "csc_matrix" | "csc_array" => true,
@@ -949,9 +978,9 @@ impl PklSource {
             .checked_mul(cols)
             .filter(|&n| n <= MAX_DENSE_ELEMS)
             .ok_or_else(|| bad(format!("shape ({rows}, {cols}) is too large to densify")))?;
-        let data = self.ndarray_field(key, field("data")?)?;
-        let indices = self.ndarray_field(key, field("indices")?)?;
-        let indptr = self.ndarray_field(key, field("indptr")?)?;
+        let data = self.ndarray_field(key, field("data")?, depth)?;
+        let indices = self.ndarray_field(key, field("indices")?, depth)?;
+        let indptr = self.ndarray_field(key, field("indptr")?, depth)?;
         let values: Vec<f64> = match data.elems {
             Elems::Float(v) => v,
             Elems::Int(v) => v.into_iter().map(|x| x as f64).collect(),
@@ -992,8 +1021,8 @@ impl PklSource {
     }
 
     /// A plain numpy array inside another object (the parts of a sparse matrix).
-    fn ndarray_field(&self, key: &str, v: &Value) -> Result<RawArray> {
-        let a = self.plain_array(key, v)?;
+    fn ndarray_field(&self, key: &str, v: &Value, depth: usize) -> Result<RawArray> {
+        let a = self.plain_array(key, v, depth + 1)?;
         if a.shape.len() != 1 || a.elems.len() != a.shape[0] {
             return Err(
                 self.bad(key, format!("sparse matrix part has shape {:?}, expected 1-D", a.shape))
@@ -1008,7 +1037,7 @@ impl ArraySource for PklSource {
         let v = self.root.iter().find(|(k, _)| k.text() == Some(key)).map(|(_, v)| v).ok_or_else(
             || SmplError::MissingKey { path: self.path.clone(), key: key.to_string() },
         )?;
-        self.to_array(key, v)
+        self.to_array(key, v, 0)
     }
 }
 
