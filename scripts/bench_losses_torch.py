@@ -76,12 +76,19 @@ def segmentation(data, crit, size):
             float(np.abs(grad.numpy() - rust_grad).max()),
         )
     torch.set_num_threads(2)
+
+    def forward_only():
+        with torch.no_grad():
+            d2 = torch.cdist(pts, fg) ** 2
+            return (wo * d2.min(dim=1).values.mean() + wu * d2.min(dim=0).values.mean()).item()
+
+    t_forward = median_seconds(forward_only, min_reps=3)
     rust = {k: criterion_median(crit, "segmentation", f"{size}_{k}") for k in ("fast", "fast_1thread", "brute_force")}
     print(f"\nsegmentation loss, value + gradient, {meta['num_points']} points, {size}x{size} mask "
           f"({meta['num_foreground']} foreground pixels), value {meta['total']:.9f}")
-    print(f"  rust fast (rayon, 2 threads)     {fmt(rust['fast'])}")
-    print(f"  rust fast (1 thread)             {fmt(rust['fast_1thread'])}")
-    print(f"  rust brute force (1 thread)      {fmt(rust['brute_force'])}   identical value and gradient to fast (checked by the bench)")
+    print(f"  rust fast (rayon, 2 threads)           {fmt(rust['fast'])}")
+    print(f"  rust fast (1 thread)                   {fmt(rust['fast_1thread'])}")
+    print(f"  rust brute force (1 thread)            {fmt(rust['brute_force'])}   identical value and gradient to fast (checked by the bench)")
     labels = {
         "cdist": "torch cdist + min (2 threads)",
         "cdist_exact": "torch cdist exact mode (2 thr)",
@@ -89,7 +96,8 @@ def segmentation(data, crit, size):
     }
     for name, (t, rel, gerr) in rows.items():
         label = labels[name]
-        print(f"  {label:32s} {fmt(t)}   value rel. diff {rel:.1e}, gradient max abs diff {gerr:.1e}")
+        print(f"  {label:38s} {fmt(t)}   value rel. diff {rel:.1e}, gradient max abs diff {gerr:.1e}")
+    print(f"  {'torch cdist + min, value only (2 thr)':38s} {fmt(t_forward)}   (value only, no gradient)")
     print(f"  ratios: brute / fast = {rust['brute_force'] / rust['fast']:.1f}x "
           f"(1 thread: {rust['brute_force'] / rust['fast_1thread']:.1f}x); "
           f"torch cdist / rust fast = {rows['cdist'][0] / rust['fast']:.1f}x; "
