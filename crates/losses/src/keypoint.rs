@@ -50,9 +50,9 @@ impl KeypointLoss {
         {
             return Err(LossError::NonFinite { argument: "projected joints", index });
         }
-        let norm = match self.reduction {
+        let inv_norm = match self.reduction {
             Reduction::Sum => 1.0,
-            Reduction::Mean => conf.iter().map(|&c| f64::from(c)).sum::<f64>(),
+            Reduction::Mean => 1.0 / conf.iter().map(|&c| f64::from(c)).sum::<f64>(),
         };
         let mut value = 0.0;
         for ((g, (x, k)), &c) in
@@ -60,7 +60,7 @@ impl KeypointLoss {
         {
             *g = [0.0; 2];
             if c > 0.0 {
-                let w = f64::from(c) / norm;
+                let w = f64::from(c) * inv_norm;
                 for d in 0..2 {
                     let r = f64::from(x[d]) - f64::from(k[d]);
                     value += w * r * r;

@@ -329,6 +329,32 @@ impl SegmentationTarget {
             .collect();
         Ok(ImageGrid::from_vec(w, self.height(), data)?)
     }
+
+    /// The distance-map form of the under-coverage term (paper Eq. 7), for pictures: per pixel
+    /// of the grid the squared distance (grid pixels squared) from its centre to the
+    /// nearest selected projected point. The under-coverage sum is this map summed over the
+    /// foreground pixels. All zeros when no point is selected.
+    ///
+    /// # Errors
+    /// As [`SegmentationLoss::value_and_grad`] for `points` and `selected`.
+    pub fn point_distance_map(
+        &self,
+        points: &[[f32; 2]],
+        selected: Option<&[bool]>,
+        ws: &mut SegmentationWorkspace,
+    ) -> Result<ImageGrid<f32>, LossError> {
+        ws.prepare(self, points, selected)?;
+        let (w, h) = (self.width(), self.height());
+        let mut data = vec![0.0f32; w * h];
+        if !ws.points.is_empty() && w > 0 && h > 0 {
+            ws.grid.rebuild(&ws.points, w * h, [0, 0], [w as i64 - 1, h as i64 - 1]);
+            let grid = &ws.grid;
+            data.par_iter_mut().enumerate().with_min_len(MIN_PER_TASK).for_each(|(i, d)| {
+                *d = grid.nearest([(i % w) as f64, (i / w) as f64]).d2 as f32;
+            });
+        }
+        Ok(ImageGrid::from_vec(w, h, data)?)
+    }
 }
 
 /// Box-downsamples `mask` by `k` (majority vote per block, a tie counting as foreground).
@@ -611,32 +637,6 @@ impl SegmentationLoss {
             num_foreground: m,
         }
     }
-
-    /// The distance-map form of the under-coverage term (paper Eq. 7), for pictures: per pixel
-    /// of the target's grid the squared distance (grid pixels squared) from its centre to the
-    /// nearest selected projected point. The under-coverage sum is this map summed over the
-    /// foreground pixels. All zeros when no point is selected.
-    ///
-    /// # Errors
-    /// As [`SegmentationLoss::value_and_grad`] for `points` and `selected`.
-    pub fn point_distance_map(
-        target: &SegmentationTarget,
-        points: &[[f32; 2]],
-        selected: Option<&[bool]>,
-        ws: &mut SegmentationWorkspace,
-    ) -> Result<ImageGrid<f32>, LossError> {
-        ws.prepare(target, points, selected)?;
-        let (w, h) = (target.width(), target.height());
-        let mut data = vec![0.0f32; w * h];
-        if !ws.points.is_empty() && w > 0 && h > 0 {
-            ws.grid.rebuild(&ws.points, w * h, [0, 0], [w as i64 - 1, h as i64 - 1]);
-            let grid = &ws.grid;
-            data.par_iter_mut().enumerate().with_min_len(MIN_PER_TASK).for_each(|(i, d)| {
-                *d = grid.nearest([(i % w) as f64, (i / w) as f64]).d2 as f32;
-            });
-        }
-        Ok(ImageGrid::from_vec(w, h, data)?)
-    }
 }
 
 #[cfg(test)]
@@ -715,6 +715,31 @@ mod tests {
                 assert_fast_equals_brute(&SegmentationLoss::default(), &target, &pts, None);
             }
         }
+    }
+
+    #[test]
+    fn result_does_not_depend_on_the_number_of_threads() {
+        let mask = body_mask(96, 96).unwrap();
+        let pts = body_points(5000, 96, 96, 11);
+        let target = SegmentationTarget::new(&mask, 2).unwrap();
+        let loss = SegmentationLoss::default();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let mut grad = vec![[0.0; 2]; pts.len()];
+            let v = pool.install(|| {
+                loss.value_and_grad(
+                    &target,
+                    &pts,
+                    None,
+                    &mut grad,
+                    &mut SegmentationWorkspace::new(),
+                )
+            });
+            (v.unwrap(), grad)
+        };
+        let one = run(1);
+        assert_eq!(one, run(3));
+        assert_eq!(one, run(8));
     }
 
     #[test]
@@ -922,7 +947,7 @@ mod tests {
             }
             let pts = tricky_points(&mut rng, 25, w, h);
             let mut ws = SegmentationWorkspace::new();
-            let pmap = SegmentationLoss::point_distance_map(&target, &pts, None, &mut ws).unwrap();
+            let pmap = target.point_distance_map(&pts, None, &mut ws).unwrap();
             for y in 0..h {
                 for x in 0..w {
                     let best = pts
