@@ -506,7 +506,10 @@ impl SegmentationLoss {
     /// bucket grid over the selected points with exact stopping bounds. Both return the same
     /// assignments as [`SegmentationLoss::value_and_grad_brute_force`] (nearest, then smallest
     /// index) and so the same value and gradient; work is split over rayon's threads with a
-    /// result independent of their number.
+    /// result independent of their number. Distances are computed in f64, where they are exact
+    /// for f32 positions in any sane range; only for a point more than about 2^25 pixels from
+    /// the mask could two distances that differ exactly round to equal, and such a rounding
+    /// tie might be broken differently (the value still agrees to rounding).
     ///
     /// # Errors
     /// [`LossError::LengthMismatch`] for a `selected` or `grad` of the wrong length,
