@@ -1,12 +1,63 @@
 //! The SMPL body model: loading, a built-in model, and a batched forward pass with its exact
 //! reverse-mode gradient.
 //!
-//! The forward pass follows the smplx package equation for equation (shape blend shapes, joint
-//! regression from the shaped template, Rodrigues, pose blend shapes, kinematic chain, linear
-//! blend skinning, extra keypoints, translation), so real SMPL files give the same vertices as
-//! smplx.
+//! The forward pass follows the smplx package (0.1.28) equation for equation: shape blend
+//! shapes, joint regression from the shaped template, Rodrigues with smplx's `+1e-8` shift, pose
+//! blend shapes, kinematic chain, linear blend skinning, extra keypoints, translation. Real SMPL
+//! files give the same vertices as smplx (tests check 1e-5 m against smplx's own outputs).
 //!
-//! (Crate docs and example are completed with the forward pass.)
+//! * Load: [`BodyModel::load`] (`.npz` or `.pkl`), [`BodyModel::from_npz`],
+//!   [`BodyModel::from_pkl`], [`BodyModel::builtin`]; or [`BodyModel::new`] from [`ModelData`].
+//! * Extra keypoints: [`BodyModel::with_extra_keypoints`] appends vertices to the 24 joints;
+//!   [`SMPLH_EXTRA_VERTEX_IDS`] gives smplx's 45-joint layout on SMPL topology.
+//! * Run: [`BodyModel::forward`] on a [`ForwardInput`] (flat `B x NB` betas, `B x 72`
+//!   [`Pose::Full`] or `B x 69` [`Pose::Body`] with zero root orientation, optional `B x 3`
+//!   translation). Outputs (`B x V x 3` vertices, `B x J x 3` joints) live in a reusable
+//!   [`Workspace`]: after the first call of a given batch size nothing is allocated.
+//! * Differentiate: [`BodyModel::vjp`] takes d loss / d vertices and d loss / d joints (either
+//!   may be `None`) and returns [`Gradients`] d loss / d betas, d pose (72 values per sample,
+//!   root included) and d transl, exact (checked against smplx's autograd and finite
+//!   differences, including tiny angles and angles above pi).
+//! * Bad inputs (wrong lengths, NaN or infinite values) give [`SmplError::BadInput`] naming the
+//!   argument; nothing panics.
+//!
+//! Batches are threaded with rayon over samples and vertex chunks (so one mesh also uses every
+//! core). The dominant cost is the `(NB + 207) x 3V` blend-shape matrix (17 MB for SMPL), read
+//! once per call by cache-tiled kernels (AVX-512 / AVX2 chosen at run time).
+//!
+//! # Example
+//! ```
+//! use mocap_smpl::{BodyModel, ForwardInput, Pose, Workspace};
+//!
+//! # fn main() -> mocap_smpl::Result<()> {
+//! // Any SMPL-format .npz or .pkl; here the small synthetic model of the tests.
+//! let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/small_model.npz");
+//! let model = BodyModel::from_npz(path)?;
+//! let (batch, nb, nv) = (2, model.num_betas(), model.num_vertices());
+//!
+//! let betas = vec![0.5; batch * nb];
+//! let mut body_pose = vec![0.0; batch * 69]; // 23 body joints; root orientation zero
+//! body_pose[3 * 17 + 2] = -1.0; // left elbow (joint 18), about z
+//! let transl = [0.0, 0.0, 3.0, 0.1, 0.0, 3.0];
+//! let input = ForwardInput::new(batch, &betas, Pose::Body(&body_pose)).with_transl(&transl);
+//!
+//! let mut ws = Workspace::new(); // keep it: later calls reuse its buffers
+//! let out = model.forward(&input, &mut ws)?;
+//! assert_eq!(out.vertices.len(), batch * nv * 3);
+//! assert_eq!(out.joints.len(), batch * 24 * 3);
+//!
+//! // Gradient of L = sum of all vertex z coordinates.
+//! let grad_vertices: Vec<f32> = (0..batch * nv * 3).map(|i| (i % 3 == 2) as u8 as f32).collect();
+//! let grads = model.vjp(&mut ws, Some(&grad_vertices), None)?;
+//! assert_eq!(grads.pose.len(), batch * 72);
+//! // Translation moves every vertex: dL/dtz = V.
+//! assert!((grads.transl[2] - nv as f32).abs() < 1e-3);
+//!
+//! // Bad input is an error, not a panic.
+//! assert!(model.forward(&ForwardInput::new(3, &betas, Pose::Body(&body_pose)), &mut ws).is_err());
+//! # Ok(())
+//! # }
+//! ```
 
 mod blend;
 mod body_model;

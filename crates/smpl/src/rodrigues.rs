@@ -16,7 +16,7 @@ const EPS: f64 = 1e-8;
 /// Rotation matrix (row-major 3x3) of the axis-angle vector `r`, as smplx computes it.
 pub(crate) fn rodrigues(r: [f64; 3]) -> [f64; 9] {
     let theta = shifted_norm(r);
-    if !(theta > 0.0) {
+    if theta == 0.0 {
         return [1.0, -r[2], r[1], r[2], 1.0, -r[0], -r[1], r[0], 1.0];
     }
     let k = [r[0] / theta, r[1] / theta, r[2] / theta];
@@ -37,7 +37,7 @@ pub(crate) fn rodrigues(r: [f64; 3]) -> [f64; 9] {
 /// `rodrigues(r)` (row-major 3x3).
 pub(crate) fn rodrigues_vjp(r: [f64; 3], g: &[f64; 9]) -> [f64; 3] {
     let theta = shifted_norm(r);
-    if !(theta > 0.0) {
+    if theta == 0.0 {
         return unskew(g);
     }
     let k = [r[0] / theta, r[1] / theta, r[2] / theta];

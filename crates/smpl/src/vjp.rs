@@ -155,14 +155,14 @@ impl BodyModel {
                     g_a[k][q] += f64::from(part[12 * k + q]);
                 }
             }
-            for c in 0..3 {
-                gt[c] += f64::from(part[12 * NUM_JOINTS + c]);
+            for (t, &p) in gt.iter_mut().zip(&part[12 * NUM_JOINTS..]) {
+                *t += f64::from(p);
             }
         }
         let g_jp = |k: usize, c: usize| g_joints.map_or(0.0, |g| f64::from(g[3 * k + c]));
         for k in 0..NUM_JOINTS {
-            for c in 0..3 {
-                gt[c] += g_jp(k, c);
+            for (c, t) in gt.iter_mut().enumerate() {
+                *t += g_jp(k, c);
             }
         }
 
