@@ -112,11 +112,16 @@ pub enum AngleForm {
 pub enum PoseForm {
     /// Axis-angle, 3 raw outputs per joint scaled by `OutputScaling::pose`.
     AxisAngle,
+    /// The continuous 6D form (Zhou et al. 2019): 6 raw outputs per joint give two vectors
+    /// `a1 = e_x + pose * z[0..3]`, `a2 = e_y + pose * z[3..6]` (so `z = 0` is the identity),
+    /// Gram-Schmidt makes a rotation matrix, converted to axis-angle. Rotations near pi lose
+    /// precision (the axis-angle map is singular there).
+    Rot6d,
 }
 
 /// The mapping from raw network outputs `z` to parameters (stored in checkpoints).
 ///
-/// - pose (axis-angle form): `theta = pose * z` (radians);
+/// - pose: axis-angle `theta = pose * z` (radians), or the 6D form of [`PoseForm::Rot6d`];
 /// - betas: `beta = betas * z`;
 /// - camera angles: see [`AngleForm`];
 /// - translation: `(tx, ty) = trans * z` (metres);

@@ -1,12 +1,12 @@
 //! The output head: raw network outputs `z` to body and camera parameters, its vjp, and the
 //! supervised loss.
 //!
-//! Raw layout per sample: `[pose 69 | betas 10 | angles 3 (bounded) or 6 (sin0, cos0, sin1, ..)
-//! | tx, ty | log focal]`.
+//! Raw layout per sample: `[pose 69 (axis-angle) or 138 (6D) | betas 10 | angles 3 (bounded) or
+//! 6 (sin0, cos0, sin1, ..) | tx, ty | log focal]`.
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{AngleForm, OutputScaling};
+use crate::config::{AngleForm, OutputScaling, PoseForm};
 
 /// Body pose values: 23 joints in axis-angle.
 pub const BODY_POSE_DIM: usize = 69;
@@ -72,13 +72,123 @@ pub(crate) fn raw_len(s: &OutputScaling) -> usize {
         AngleForm::Bounded { .. } => 3,
         AngleForm::SinCos => 6,
     };
-    BODY_POSE_DIM + NUM_BETAS + angles + 3
+    pose_raw_len(s) + NUM_BETAS + angles + 3
+}
+
+/// Raw pose outputs for a scaling.
+fn pose_raw_len(s: &OutputScaling) -> usize {
+    match s.pose_form {
+        PoseForm::AxisAngle => BODY_POSE_DIM,
+        PoseForm::Rot6d => 2 * BODY_POSE_DIM,
+    }
+}
+
+type V3 = [f32; 3];
+
+fn dot3(a: V3, b: V3) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn cross(a: V3, b: V3) -> V3 {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+fn axpy(a: f32, x: V3, y: V3) -> V3 {
+    [a * x[0] + y[0], a * x[1] + y[1], a * x[2] + y[2]]
+}
+fn scale3(a: f32, x: V3) -> V3 {
+    [a * x[0], a * x[1], a * x[2]]
+}
+
+/// Intermediate values of one joint's 6D -> rotation -> axis-angle map.
+struct Rot6dFwd {
+    a2: V3,
+    b: [V3; 3],
+    n1: f32,
+    n2: f32,
+    d: f32,
+    /// Antisymmetric part (R21 - R12, R02 - R20, R10 - R01).
+    w: V3,
+    /// (trace - 1) / 2.
+    c: f32,
+    theta: f32,
+}
+
+fn rot6d_forward(z: &[f32], scale: f32) -> (V3, Rot6dFwd) {
+    let a1 = [1.0 + scale * z[0], scale * z[1], scale * z[2]];
+    let a2 = [scale * z[3], 1.0 + scale * z[4], scale * z[5]];
+    let n1 = dot3(a1, a1).sqrt().max(1e-8);
+    let b1 = scale3(1.0 / n1, a1);
+    let d = dot3(b1, a2);
+    let u = axpy(-d, b1, a2);
+    let n2 = dot3(u, u).sqrt().max(1e-8);
+    let b2 = scale3(1.0 / n2, u);
+    let b3 = cross(b1, b2);
+    // R has columns b1, b2, b3: R[i][j] = b_j[i].
+    let r = |i: usize, j: usize| [b1, b2, b3][j][i];
+    let w = [r(2, 1) - r(1, 2), r(0, 2) - r(2, 0), r(1, 0) - r(0, 1)];
+    let c = 0.5 * (r(0, 0) + r(1, 1) + r(2, 2) - 1.0);
+    let m = dot3(w, w).sqrt();
+    let theta = (0.5 * m).atan2(c);
+    let k = if m > 1e-6 { theta / m } else { 0.5 / c.max(1e-6) };
+    let aa = scale3(k, w);
+    (aa, Rot6dFwd { a2, b: [b1, b2, b3], n1, n2, d, w, c, theta })
+}
+
+/// vjp of [`rot6d_forward`]: d loss / d z (6 values) from d loss / d axis-angle.
+fn rot6d_vjp(f: &Rot6dFwd, g: V3, scale: f32, dz: &mut [f32]) {
+    let w = f.w;
+    let m = dot3(w, w).sqrt();
+    let (s, c) = (0.5 * m, f.c);
+    let r2 = (s * s + c * c).max(1e-12);
+    let gw_dot = dot3(g, w);
+    // r = (theta / m) w with theta = atan2(m / 2, c).
+    let (k, t2) = if m > 1e-6 {
+        let dtheta_dm = 0.5 * c / r2;
+        (f.theta / m, (dtheta_dm / m - f.theta / (m * m)) / m)
+    } else {
+        let cc = c.max(1e-6);
+        (0.5 / cc, -1.0 / (12.0 * cc * cc * cc))
+    };
+    let gw = axpy(gw_dot * t2, w, scale3(k, g));
+    let gc = if m > 1e-6 { gw_dot / m * (-s / r2) } else { -gw_dot / (2.0 * r2) };
+    // d loss / d R[i][j] -> per column: gb[j][i].
+    let mut gb = [[0.0f32; 3]; 3];
+    gb[1][2] += gw[0]; // R21
+    gb[2][1] -= gw[0]; // R12
+    gb[2][0] += gw[1]; // R02
+    gb[0][2] -= gw[1]; // R20
+    gb[0][1] += gw[2]; // R10
+    gb[1][0] -= gw[2]; // R01
+    for (j, col) in gb.iter_mut().enumerate() {
+        col[j] += 0.5 * gc;
+    }
+    let [b1, b2, _] = f.b;
+    // b3 = b1 x b2
+    let gb1 = axpy(1.0, cross(b2, gb[2]), gb[0]);
+    let gb2 = axpy(1.0, cross(gb[2], b1), gb[1]);
+    // b2 = u / n2
+    let gu = scale3(1.0 / f.n2, axpy(-dot3(b2, gb2), b2, gb2));
+    // u = a2 - (b1 . a2) b1
+    let b1_gu = dot3(b1, gu);
+    let ga2 = axpy(-b1_gu, b1, gu);
+    let gb1 = axpy(-b1_gu, f.a2, axpy(-f.d, gu, gb1));
+    // b1 = a1 / n1
+    let ga1 = scale3(1.0 / f.n1, axpy(-dot3(b1, gb1), b1, gb1));
+    for i in 0..3 {
+        dz[i] = scale * ga1[i];
+        dz[3 + i] = scale * ga2[i];
+    }
 }
 
 /// Decodes one sample's raw outputs.
 pub(crate) fn decode(s: &OutputScaling, z: &[f32]) -> Prediction {
-    let pose = z[..BODY_POSE_DIM].iter().map(|v| v * s.pose).collect();
-    let mut o = BODY_POSE_DIM;
+    let pose = match s.pose_form {
+        PoseForm::AxisAngle => z[..BODY_POSE_DIM].iter().map(|v| v * s.pose).collect(),
+        PoseForm::Rot6d => z[..2 * BODY_POSE_DIM]
+            .chunks_exact(6)
+            .flat_map(|j| rot6d_forward(j, s.pose).0)
+            .collect(),
+    };
+    let mut o = pose_raw_len(s);
     let betas = z[o..o + NUM_BETAS].iter().map(|v| v * s.betas).collect();
     o += NUM_BETAS;
     let mut angles = [0.0f32; 3];
@@ -103,10 +213,25 @@ pub(crate) fn decode(s: &OutputScaling, z: &[f32]) -> Prediction {
 
 /// vjp of [`decode`]: writes d loss / d z for one sample given d loss / d prediction.
 pub(crate) fn decode_vjp(s: &OutputScaling, z: &[f32], g: &PredictionGrad, dz: &mut [f32]) {
-    for (d, v) in dz[..BODY_POSE_DIM].iter_mut().zip(&g.pose) {
-        *d = v * s.pose;
+    match s.pose_form {
+        PoseForm::AxisAngle => {
+            for (d, v) in dz[..BODY_POSE_DIM].iter_mut().zip(&g.pose) {
+                *d = v * s.pose;
+            }
+        }
+        PoseForm::Rot6d => {
+            for (j, (dzj, zj)) in dz[..2 * BODY_POSE_DIM]
+                .chunks_exact_mut(6)
+                .zip(z[..2 * BODY_POSE_DIM].chunks_exact(6))
+                .enumerate()
+            {
+                let (_, f) = rot6d_forward(zj, s.pose);
+                let gj = [g.pose[3 * j], g.pose[3 * j + 1], g.pose[3 * j + 2]];
+                rot6d_vjp(&f, gj, s.pose, dzj);
+            }
+        }
     }
-    let mut o = BODY_POSE_DIM;
+    let mut o = pose_raw_len(s);
     for (d, v) in dz[o..o + NUM_BETAS].iter_mut().zip(&g.betas) {
         *d = v * s.betas;
     }
@@ -210,7 +335,7 @@ mod tests {
             a[i] += h;
             b[i] -= h;
             let fd = (lin(&a) - lin(&b)) / (2.0 * h);
-            let tol = 2e-2 * fd.abs().max(1.0);
+            let tol = 3e-3 * fd.abs().max(1.0);
             assert!((fd - dz[i] as f64).abs() < tol, "raw {i}: fd {fd} vjp {}", dz[i]);
         }
     }
@@ -219,12 +344,54 @@ mod tests {
     fn decode_vjp_matches_finite_differences() {
         fd_check(&OutputScaling::default());
         fd_check(&OutputScaling {
+            pose_form: PoseForm::Rot6d,
+            pose: 0.7,
+            ..OutputScaling::default()
+        });
+        fd_check(&OutputScaling {
             angles: AngleForm::SinCos,
             pose: 0.5,
             betas: 2.0,
             trans: 0.3,
             ..OutputScaling::default()
         });
+    }
+
+    /// Rodrigues' formula in f64.
+    fn rotation(aa: [f64; 3]) -> [[f64; 3]; 3] {
+        let t = (aa[0] * aa[0] + aa[1] * aa[1] + aa[2] * aa[2]).sqrt();
+        let k = aa.map(|v| v / t);
+        let (s, c) = (t.sin(), t.cos());
+        let mut r = [[0.0; 3]; 3];
+        let kx = [[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]];
+        for i in 0..3 {
+            for j in 0..3 {
+                let kk: f64 = (0..3).map(|l| kx[i][l] * kx[l][j]).sum();
+                r[i][j] = f64::from(u8::from(i == j)) + s * kx[i][j] + (1.0 - c) * kk;
+            }
+        }
+        r
+    }
+
+    #[test]
+    fn rot6d_recovers_the_rotation_of_its_two_columns() {
+        for aa in [[0.3f64, -0.5, 0.2], [1.2, 0.4, -0.9], [0.0, 2.5, 0.1], [1e-4, 0.0, 0.0]] {
+            let r = rotation(aa);
+            // z such that a1, a2 are the first two columns (scaled by 1.7, then skewed a2).
+            let a1 = [1.7 * r[0][0], 1.7 * r[1][0], 1.7 * r[2][0]];
+            let a2 = [
+                0.8 * r[0][1] + 0.3 * a1[0],
+                0.8 * r[1][1] + 0.3 * a1[1],
+                0.8 * r[2][1] + 0.3 * a1[2],
+            ];
+            let z = [a1[0] - 1.0, a1[1], a1[2], a2[0], a2[1] - 1.0, a2[2]].map(|v| v as f32);
+            let (got, _) = rot6d_forward(&z, 1.0);
+            for i in 0..3 {
+                assert!((got[i] as f64 - aa[i]).abs() < 1e-4, "{aa:?} -> {got:?}");
+            }
+        }
+        let (id, _) = rot6d_forward(&[0.0; 6], 1.0);
+        assert_eq!(id, [0.0; 3]);
     }
 
     #[test]
