@@ -690,3 +690,47 @@ fn fuzz_pkl_long() {
         fuzz(&std::fs::read(pickle_path(&format!("{name}.pkl"))).unwrap(), "t.pkl", 1000, 99);
     }
 }
+
+/// Mutates the `.npy` members themselves (headers mostly) and re-zips them, so the mutations
+/// reach the npy and pickle parsers instead of being caught by the zip checksums.
+fn fuzz_members(source: &Path, iterations: usize, seed: u64) {
+    let dir = TempDir::new("fuzzmem");
+    let path = dir.file("m.npz");
+    let original = read_members(source);
+    let mut rng = Rng(seed);
+    let mut errors = 0;
+    for _ in 0..iterations {
+        let mut members = original.clone();
+        let m = rng.below(members.len());
+        let bytes = &mut members[m].1;
+        match rng.below(3) {
+            0 => bytes.truncate(rng.below(bytes.len() + 1)),
+            _ => {
+                for _ in 0..1 + rng.below(4) {
+                    // Mostly the header (first 128 bytes); sometimes anywhere.
+                    let span = if rng.below(4) == 0 { bytes.len() } else { 128.min(bytes.len()) };
+                    let i = rng.below(span);
+                    bytes[i] = rng.next() as u8;
+                }
+            }
+        }
+        write_npz(&path, &members, false);
+        if BodyModel::from_npz(&path).is_err() {
+            errors += 1;
+        }
+    }
+    assert!(errors > 0);
+}
+
+#[test]
+fn fuzz_npz_members_quick() {
+    fuzz_members(&pickle_path("tiny.npz"), 150, 31337);
+    fuzz_members(&pickle_path("tiny_sparse_jreg.npz"), 150, 4711);
+}
+
+#[test]
+#[ignore = "long fuzz run; run by hand with --ignored --release"]
+fn fuzz_npz_members_long() {
+    fuzz_members(&pickle_path("tiny.npz"), 5000, 1);
+    fuzz_members(&pickle_path("tiny_sparse_jreg.npz"), 5000, 2);
+}
