@@ -256,6 +256,12 @@ impl BodyModel {
     /// Loads an SMPL model file, choosing the format by extension (`.npz` or `.pkl`).
     ///
     /// Keeps `min(NB, 10)` shape components like smplx 0.1.28; see [`BodyModel::load_with`].
+    ///
+    /// # Errors
+    /// Every error names the file: [`SmplError::Io`] (cannot read), [`SmplError::Format`]
+    /// (unknown extension, not a zip / pickle, truncated or corrupt),
+    /// [`SmplError::MissingKey`], and [`SmplError::BadArray`] naming the key (wrong shape or
+    /// dtype, NaN or infinite values, faces or parents out of range, chumpy objects).
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         Self::load_with(path, &LoadOptions::default())
     }
@@ -314,11 +320,17 @@ impl BodyModel {
     /// Saves the model as an SMPL-format `.npz` that [`BodyModel::from_npz`] reads back
     /// identically and that smplx loads via `data_struct=smplx.utils.Struct(**np.load(path))`.
     ///
-    /// Arrays are written uncompressed as little-endian `f4` (`v_template`, `shapedirs`
-    /// `V x 3 x NB`, `posedirs` `V x 3 x 207`, dense `J_regressor` `24 x V`, `weights`
-    /// `V x 24`), `kintree_table` as `i8` `2 x 24` with the root's parent stored as 4294967295
-    /// like the official files, and `f` as `u4`. The file is written to a temporary file in the
-    /// same folder and renamed into place, so a failed save never leaves a partial file.
+    /// Arrays are written uncompressed (like `np.savez`) as little-endian float32 (`<f4`:
+    /// `v_template` `V x 3`, `shapedirs` `V x 3 x NB`, `posedirs` `V x 3 x 207`, dense
+    /// `J_regressor` `24 x V`, `weights` `V x 24`), `kintree_table` as int64 (`<i8`) `2 x 24`
+    /// with the root's parent stored as 4294967295 like the official files (smplx reads row 0
+    /// and sets the root to -1 itself), and `f` as uint32 (`<u4`) `F x 3`. Extra keypoint ids
+    /// are not part of the SMPL format and are not saved. The file is written to a temporary
+    /// file in the same folder and renamed into place, so a failed save never leaves a partial
+    /// file.
+    ///
+    /// # Errors
+    /// [`SmplError::Io`] if the folder is missing or not writable.
     pub fn save_npz(&self, path: impl AsRef<Path>) -> Result<()> {
         npz::save(path.as_ref(), self.data())
     }
