@@ -102,29 +102,26 @@ pub(crate) fn forward(
     });
 }
 
-/// Gradient: `out[b][p] = sum_j g[b][j] m[p][j]`, with `g` tile-major and padded like the
-/// forward output (padding zero), `out` `batch x k`. `partial` is scratch of
-/// `tiles(n) x batch x k`.
-pub(crate) fn backward(
+/// Gradient, one tile: `part[b][p] = sum_j g[t][b][j] m[p][t TILE + j]` for tile `t`, with
+/// `g_block` that tile's block of a tile-major, padded `batch x n` array (padding zero) and
+/// `part` `batch x k`. Summing `part` over the tiles ([`sum_tiles`]) gives `g * m^T`.
+pub(crate) fn backward_tile(
     batch: usize,
     k: usize,
     n: usize,
-    g: &[f32],
+    t: usize,
+    g_block: &[f32],
     packed: &[f32],
-    partial: &mut [f32],
-    out: &mut [f32],
+    part: &mut [f32],
 ) {
-    debug_assert!(g.len() == batch * padded(n) && packed.len() == k * padded(n));
-    debug_assert!(partial.len() == tiles(n) * batch * k && out.len() == batch * k);
-    if batch == 0 {
-        return;
-    }
-    partial.par_chunks_mut(batch * k).enumerate().for_each(|(t, part)| {
-        let wp = tile_padded(n, t);
-        let gt = &g[batch * t * TILE..batch * (t * TILE + wp)];
-        let mt = &packed[k * t * TILE..k * (t * TILE + wp)];
-        backward_tile(batch, k, gt, mt, wp, part);
-    });
+    let wp = tile_padded(n, t);
+    debug_assert!(g_block.len() == batch * wp && part.len() == batch * k);
+    let mt = &packed[k * t * TILE..k * (t * TILE + wp)];
+    backward_tile_kernel(batch, k, g_block, mt, wp, part);
+}
+
+/// `out[b][p] = sum_t partial[t][b][p]`: `partial` is `tiles x batch x k`, `out` `batch x k`.
+pub(crate) fn sum_tiles(batch: usize, k: usize, partial: &[f32], out: &mut [f32]) {
     out.par_chunks_mut(k).enumerate().for_each(|(b, o)| {
         o.fill(0.0);
         for part in partial.chunks_exact(batch * k) {
@@ -258,7 +255,14 @@ fn fwd_block<const FMA: bool, const S: usize>(
     }
 }
 
-fn backward_tile(batch: usize, k: usize, g: &[f32], mt: &[f32], wp: usize, part: &mut [f32]) {
+fn backward_tile_kernel(
+    batch: usize,
+    k: usize,
+    g: &[f32],
+    mt: &[f32],
+    wp: usize,
+    part: &mut [f32],
+) {
     dispatch!(
         backward_tile_avx512,
         backward_tile_avx2,
@@ -501,7 +505,12 @@ mod tests {
             }
             let mut partial = vec![0.0; tiles(n) * batch * k];
             let mut out = vec![0.0; batch * k];
-            backward(batch, k, n, &g, &packed, &mut partial, &mut out);
+            for (t, part) in partial.chunks_exact_mut(batch * k).enumerate() {
+                let wp = tile_padded(n, t);
+                let block = &g[batch * t * TILE..batch * (t * TILE + wp)];
+                backward_tile(batch, k, n, t, block, &packed, part);
+            }
+            sum_tiles(batch, k, &partial, &mut out);
             for b in 0..batch {
                 for p in 0..k {
                     let mut want = 0.0f64;

@@ -85,20 +85,24 @@ impl BodyModel {
             }
         };
 
-        // 1. Skinning backward: d v_posed (tile-major) and per-chunk partial d A_k, d transl.
+        // 1. Per tile of vertices (threaded): skinning backward gives d v_posed (tile-major)
+        //    and partial sums of d A_k and d transl; then, while that block is in cache, its
+        //    part of d [betas, pose_feature] = d v_posed * [shapedirs; posedirs]^T.
         let chunks = self.nv.div_ceil(CHUNK);
         fit(&mut ws.g_v_posed, b * blend::padded(n3));
         fit(&mut ws.partial, chunks * b * PARTIAL);
-        let skin = &self.skin;
+        fit(&mut ws.blend_partial, chunks * b * nx);
+        let (skin, packed) = (&self.skin, &self.blend);
         let (v_posed, samples) = (&ws.v_posed, &ws.samples);
         ws.g_v_posed
             .par_chunks_mut(b * blend::TILE)
             .zip(ws.partial.par_chunks_mut(b * PARTIAL))
+            .zip(ws.blend_partial.par_chunks_mut(b * nx))
             .enumerate()
-            .for_each(|(c, (gvp, part))| {
-                let (wp, w) = (gvp.len() / b, blend::tile_width(n3, c));
+            .for_each(|(c, ((block, part), blend_part))| {
+                let (wp, w) = (block.len() / b, blend::tile_width(n3, c));
                 for (i, (gvp, part)) in
-                    gvp.chunks_exact_mut(wp).zip(part.chunks_exact_mut(PARTIAL)).enumerate()
+                    block.chunks_exact_mut(wp).zip(part.chunks_exact_mut(PARTIAL)).enumerate()
                 {
                     let (gvp, pad) = gvp.split_at_mut(w);
                     pad.fill(0.0);
@@ -106,12 +110,12 @@ impl BodyModel {
                     let gv = &g_vertices[i * n3 + c * 3 * CHUNK..i * n3 + c * 3 * CHUNK + w];
                     skin_chunk_vjp(skin, &samples[i].a, c * CHUNK, vp, gv, gvp, part);
                 }
+                blend::backward_tile(b, nx, n3, c, block, packed, blend_part);
             });
 
-        // 2. d [betas, pose_feature] = d v_posed * [shapedirs; posedirs]^T.
+        // 2. Sum the tiles' blend products.
         fit(&mut ws.g_x, b * nx);
-        fit(&mut ws.blend_partial, chunks * b * nx);
-        blend::backward(b, nx, n3, &ws.g_v_posed, &self.blend, &mut ws.blend_partial, &mut ws.g_x);
+        blend::sum_tiles(b, nx, &ws.blend_partial, &mut ws.g_x);
 
         // 3. Per sample: kinematic chain and Rodrigues backward, joint regression.
         fit(&mut ws.g_betas, b * nb);
