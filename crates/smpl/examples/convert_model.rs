@@ -35,7 +35,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let pose: Vec<f32> = (0..72).map(|i| 0.4 * ((i as f32) * 0.9 + 0.3).sin()).collect();
         let transl = [0.05f32, -0.1, 0.3];
         let mut ws = Workspace::new();
-        let out = model.forward(&ForwardInput::new(1, &betas, Pose::Full(&pose)).with_transl(&transl), &mut ws)?;
+        let out = model.forward(
+            &ForwardInput::new(1, &betas, Pose::Full(&pose)).with_transl(&transl),
+            &mut ws,
+        )?;
         let list = |v: &[f32]| v.iter().map(|x| format!("{x:e}")).collect::<Vec<_>>().join(",");
         let text = format!(
             "{{\"betas\":[{}],\"pose\":[{}],\"transl\":[{}],\"vertices\":[{}],\"joints24\":[{}]}}",
