@@ -121,6 +121,8 @@ struct Prim {
 /// The implicit body: negative inside.
 pub(crate) struct BodySdf {
     prims: Vec<Prim>,
+    /// Shapes smoothly carved out of the union (eye sockets).
+    cuts: Vec<Prim>,
 }
 
 fn smin(a: f64, b: f64, k: f64) -> f64 {
@@ -180,29 +182,44 @@ impl BodySdf {
             (Ellipsoid([0.104, -1.140, 0.050], [0.044, 0.032, 0.105]), 0.03, true),
             (Ellipsoid([0.117, -1.147, 0.135], [0.048, 0.020, 0.052]), 0.02, true),
         ];
-        let mut prims = Vec::new();
-        for (shape, k, pair) in parts {
-            let mut push = |s: Shape| {
-                let (centre, radius, factor) = s.bound();
-                prims.push(Prim { shape: s, k, centre, radius, factor });
-            };
-            push(shape);
-            if pair {
-                push(shape.mirrored());
+        let cut_parts: Vec<(Shape, f64, bool)> =
+            vec![(Ellipsoid([0.034, 0.458, 0.113], [0.022, 0.017, 0.02]), 0.012, true)];
+        let expand = |list: Vec<(Shape, f64, bool)>| {
+            let mut prims = Vec::new();
+            for (shape, k, pair) in list {
+                let mut push = |s: Shape| {
+                    let (centre, radius, factor) = s.bound();
+                    prims.push(Prim { shape: s, k, centre, radius, factor });
+                };
+                push(shape);
+                if pair {
+                    push(shape.mirrored());
+                }
             }
-        }
-        Self { prims }
+            prims
+        };
+        Self { prims: expand(parts), cuts: expand(cut_parts) }
     }
 
     /// Signed distance (approximately; exact sign), negative inside the body.
     pub(crate) fn eval(&self, p: V3) -> f64 {
         let mut d = f64::INFINITY;
         for prim in &self.prims {
-            let lb = prim.factor * (norm(sub(p, prim.centre)) - prim.radius);
-            if lb > d + prim.k {
+            // Skip when the lower bound factor * (|p - c| - radius) exceeds d + k: the smooth
+            // union could not change d. Compared squared, without a square root.
+            let t = (d + prim.k) / prim.factor + prim.radius;
+            let q = sub(p, prim.centre);
+            if t < 0.0 || dot(q, q) > t * t {
                 continue;
             }
             d = smin(d, prim.shape.eval(p), prim.k);
+        }
+        // Smooth subtraction max(d, -cut): only where the cut is below k - d.
+        for cut in &self.cuts {
+            let lb = cut.factor * (norm(sub(p, cut.centre)) - cut.radius);
+            if lb < cut.k - d {
+                d = -smin(-d, cut.shape.eval(p), cut.k);
+            }
         }
         // Flat soles: smooth intersection with the half space y >= SOLE_Y.
         let plane = SOLE_Y - p[1];
@@ -219,9 +236,9 @@ impl BodySdf {
         })
     }
 
-    /// Moves `p` onto the surface by a few Newton steps along the gradient.
-    pub(crate) fn project(&self, mut p: V3) -> V3 {
-        for _ in 0..3 {
+    /// Moves `p` towards the surface by at most `steps` Newton steps along the gradient.
+    pub(crate) fn project(&self, mut p: V3, steps: usize) -> V3 {
+        for _ in 0..steps {
             let f = self.eval(p);
             if f.abs() < 1e-7 {
                 break;

@@ -7,6 +7,31 @@ use super::body::{sizing, BodySdf};
 use super::math::{add, dot, lerp, norm, normalize, scale, sub, tri_normal, V3};
 use std::cmp::Reverse;
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
+/// A small multiplicative hasher for integer keys (the maps are only looked up, never
+/// iterated, so the hash does not affect the output).
+#[derive(Default)]
+struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(b as u64);
+        }
+    }
+    fn write_u32(&mut self, i: u32) {
+        self.write_u64(i as u64);
+    }
+    fn write_u64(&mut self, i: u64) {
+        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x517c_c1b7_2722_0a95);
+    }
+}
+
+type FastMap<K, V> = HashMap<K, V, BuildHasherDefault<KeyHasher>>;
 
 /// A triangle mesh (counter-clockwise faces seen from outside).
 #[derive(Clone, Debug, Default)]
@@ -32,7 +57,7 @@ pub(crate) fn marching_tetrahedra(sdf: &BodySdf, lo: V3, hi: V3, h: f64) -> Mesh
     let values = sample_grid(sdf, origin, n, h);
 
     let mut mesh = Mesh::default();
-    let mut edge_vertex: HashMap<(u32, u32), u32> = HashMap::new();
+    let mut edge_vertex: FastMap<(u32, u32), u32> = FastMap::default();
     // The six tetrahedra of a cube around its main diagonal (corner bits: x=1, y=2, z=4).
     const TETS: [[usize; 4]; 6] =
         [[0, 1, 3, 7], [0, 1, 5, 7], [0, 2, 3, 7], [0, 2, 6, 7], [0, 4, 5, 7], [0, 4, 6, 7]];
@@ -56,9 +81,18 @@ pub(crate) fn marching_tetrahedra(sdf: &BodySdf, lo: V3, hi: V3, h: f64) -> Mesh
                 for tet in TETS {
                     let g: [usize; 4] = tet.map(|c| gid[c]);
                     let fv: [f64; 4] = tet.map(|c| f[c]);
-                    let ins: Vec<usize> = (0..4).filter(|&a| fv[a] < 0.0).collect();
-                    let outs: Vec<usize> = (0..4).filter(|&a| fv[a] >= 0.0).collect();
-                    if ins.is_empty() || outs.is_empty() {
+                    let (mut ins, mut outs) = ([0usize; 4], [0usize; 4]);
+                    let (mut ni, mut no) = (0, 0);
+                    for (a, &x) in fv.iter().enumerate() {
+                        if x < 0.0 {
+                            ins[ni] = a;
+                            ni += 1;
+                        } else {
+                            outs[no] = a;
+                            no += 1;
+                        }
+                    }
+                    if ni == 0 || no == 0 {
                         continue;
                     }
                     let pos = |gi: usize| {
@@ -76,32 +110,29 @@ pub(crate) fn marching_tetrahedra(sdf: &BodySdf, lo: V3, hi: V3, h: f64) -> Mesh
                             (mesh.verts.len() - 1) as u32
                         })
                     };
-                    let cin = ins.iter().fold([0.0; 3], |s, &a| add(s, pos(g[a])));
-                    let cout = outs.iter().fold([0.0; 3], |s, &a| add(s, pos(g[a])));
-                    let outward = sub(
-                        scale(cout, 1.0 / outs.len() as f64),
-                        scale(cin, 1.0 / ins.len() as f64),
-                    );
-                    let mut tris: Vec<[u32; 3]> = Vec::with_capacity(2);
-                    if ins.len() == 1 || outs.len() == 1 {
+                    let cin = ins[..ni].iter().fold([0.0; 3], |s, &a| add(s, pos(g[a])));
+                    let cout = outs[..no].iter().fold([0.0; 3], |s, &a| add(s, pos(g[a])));
+                    let outward = sub(scale(cout, 1.0 / no as f64), scale(cin, 1.0 / ni as f64));
+                    let mut tris = [[0u32; 3]; 2];
+                    let ntris = if ni == 1 || no == 1 {
                         let (apex, others) =
-                            if ins.len() == 1 { (ins[0], &outs) } else { (outs[0], &ins) };
-                        let t = [
+                            if ni == 1 { (ins[0], &outs) } else { (outs[0], &ins) };
+                        tris[0] = [
                             vert(apex, others[0], &mut mesh),
                             vert(apex, others[1], &mut mesh),
                             vert(apex, others[2], &mut mesh),
                         ];
-                        tris.push(t);
+                        1
                     } else {
                         let (a, b, c, d) = (ins[0], ins[1], outs[0], outs[1]);
                         let ac = vert(a, c, &mut mesh);
                         let ad = vert(a, d, &mut mesh);
                         let bd = vert(b, d, &mut mesh);
                         let bc = vert(b, c, &mut mesh);
-                        tris.push([ac, ad, bd]);
-                        tris.push([ac, bd, bc]);
-                    }
-                    for mut t in tris {
+                        tris = [[ac, ad, bd], [ac, bd, bc]];
+                        2
+                    };
+                    for mut t in tris.into_iter().take(ntris) {
                         let nrm = tri_normal(
                             mesh.verts[t[0] as usize],
                             mesh.verts[t[1] as usize],
@@ -130,7 +161,7 @@ fn sample_grid(sdf: &BodySdf, origin: V3, n: [usize; 3], h: f64) -> Vec<f64> {
     let nb = [(n[0] - 1) / B + 1, (n[1] - 1) / B + 1, (n[2] - 1) / B + 1];
     let far = 1.8 * (B as f64 * 0.5 * 3f64.sqrt() * h) + h;
     let half = 0.5 * B as f64 * h;
-    let slabs: Vec<Vec<(usize, f64, bool)>> = (0..nb[2])
+    let slabs: Vec<Vec<(usize, f64)>> = (0..nb[2])
         .into_par_iter()
         .map(|bk| {
             let mut out = Vec::new();
@@ -146,9 +177,9 @@ fn sample_grid(sdf: &BodySdf, origin: V3, n: [usize; 3], h: f64) -> Vec<f64> {
                     );
                     let dc = sdf.eval(c);
                     let exact = dc.abs() < far;
-                    for k in bk * B..((bk + 1) * B + 1).min(n[2]) {
-                        for j in bj * B..((bj + 1) * B + 1).min(n[1]) {
-                            for i in bi * B..((bi + 1) * B + 1).min(n[0]) {
+                    for k in bk * B..((bk + 1) * B).min(n[2]) {
+                        for j in bj * B..((bj + 1) * B).min(n[1]) {
+                            for i in bi * B..((bi + 1) * B).min(n[0]) {
                                 let id = i + n[0] * (j + n[1] * k);
                                 let value = if exact {
                                     sdf.eval(add(
@@ -158,7 +189,7 @@ fn sample_grid(sdf: &BodySdf, origin: V3, n: [usize; 3], h: f64) -> Vec<f64> {
                                 } else {
                                     dc
                                 };
-                                out.push((id, value, exact));
+                                out.push((id, value));
                             }
                         }
                     }
@@ -167,17 +198,12 @@ fn sample_grid(sdf: &BodySdf, origin: V3, n: [usize; 3], h: f64) -> Vec<f64> {
             out
         })
         .collect();
-    // Points on shared block faces are written by both blocks: exact values win, otherwise
-    // the first block's value stays (both have the point's sign, the surface does not cross).
+    // Each block owns its B^3 points (the blocks tile the grid). A block far from the surface
+    // gives all its points its centre's value: they have its sign and no edge crossing the
+    // surface touches them, so only their sign is ever used.
     let mut values = vec![f64::NAN; n[0] * n[1] * n[2]];
-    let mut is_exact = vec![false; values.len()];
-    for (id, v, exact) in slabs.into_iter().flatten() {
-        if exact && !is_exact[id] {
-            values[id] = v;
-            is_exact[id] = true;
-        } else if !is_exact[id] && values[id].is_nan() {
-            values[id] = v;
-        }
+    for (id, v) in slabs.into_iter().flatten() {
+        values[id] = v;
     }
     for v in &mut values {
         if *v == 0.0 {
@@ -374,8 +400,8 @@ impl Decimator {
     }
 
     /// Collapses in passes: each pass sorts the live edges by relative length and collapses
-    /// the shortest eighth of them in order, skipping edges next to a vertex already moved in
-    /// the pass (their lengths are stale); passes repeat until `target` vertices remain.
+    /// the shortest eighth of them in order, skipping edges at a vertex already moved in the
+    /// pass (their lengths are stale); passes repeat until `target` vertices remain.
     fn run(&mut self, target: usize) {
         let mut count = self.alive.iter().filter(|&&x| x).count();
         let mut touched = vec![false; self.pos.len()];
@@ -399,16 +425,14 @@ impl Decimator {
                 if done == quota {
                     break;
                 }
-                if touched[a as usize] || touched[b as usize] {
+                let (au, bu) = (a as usize, b as usize);
+                if touched[au] || touched[bu] || !self.alive[au] || !self.alive[bu] {
                     continue;
                 }
+                // Only the edges at the merged vertex change length: skip those this pass.
                 if self.try_collapse(a, b) {
                     done += 1;
-                    for &fi in &self.vf[a as usize] {
-                        for &n in &self.faces[fi as usize] {
-                            touched[n as usize] = true;
-                        }
-                    }
+                    touched[au] = true;
                 }
             }
             if done == 0 {
@@ -476,7 +500,7 @@ pub(crate) fn flip_for_valence(mesh: &mut Mesh, passes: usize) {
     for _ in 0..passes {
         let mut valence: Vec<i32> =
             vertex_neighbours(mesh).iter().map(|l| l.len() as i32).collect();
-        let mut edge_faces: HashMap<(u32, u32), [u32; 2]> = HashMap::new();
+        let mut edge_faces: FastMap<(u32, u32), [u32; 2]> = FastMap::default();
         for (fi, f) in mesh.faces.iter().enumerate() {
             for e in 0..3 {
                 let (a, b) = (f[e], f[(e + 1) % 3]);
@@ -547,9 +571,12 @@ pub(crate) fn flip_for_valence(mesh: &mut Mesh, passes: usize) {
     }
 }
 
-/// Tangential Laplacian relaxation with re-projection onto the implicit surface. A vertex move
-/// that would fold one of its faces is skipped.
+/// Tangential Laplacian relaxation with re-projection onto the implicit surface (one Newton
+/// step per iteration, three in the last). The moves are computed from the previous positions
+/// (in parallel, so the result does not depend on the thread count), then applied in vertex
+/// order, skipping a move that would fold one of the vertex's faces.
 pub(crate) fn relax(mesh: &mut Mesh, sdf: &BodySdf, iterations: usize, step: f64) {
+    use rayon::prelude::*;
     let nb = vertex_neighbours(mesh);
     let mut vf = vec![Vec::new(); mesh.verts.len()];
     for (fi, f) in mesh.faces.iter().enumerate() {
@@ -557,23 +584,30 @@ pub(crate) fn relax(mesh: &mut Mesh, sdf: &BodySdf, iterations: usize, step: f64
             vf[v as usize].push(fi);
         }
     }
-    for _ in 0..iterations {
+    for it in 0..iterations {
+        let newton = if it + 1 == iterations { 3 } else { 1 };
         let normals = vertex_normals(mesh);
-        for v in 0..mesh.verts.len() {
-            let p = mesh.verts[v];
-            let mut c = [0.0; 3];
-            let mut wsum = 0.0;
-            for &w in &nb[v] {
-                let q = mesh.verts[w as usize];
-                let wt = sizing(q).recip();
-                c = add(c, scale(q, wt));
-                wsum += wt;
-            }
-            let c = scale(c, 1.0 / wsum);
-            let n = normals[v];
-            let d = sub(c, p);
-            let tangential = sub(d, scale(n, dot(d, n)));
-            let np = sdf.project(add(p, scale(tangential, step)));
+        let verts = &mesh.verts;
+        let moved: Vec<V3> = (0..verts.len())
+            .into_par_iter()
+            .map(|v| {
+                let p = verts[v];
+                let mut c = [0.0; 3];
+                let mut wsum = 0.0;
+                for &w in &nb[v] {
+                    let q = verts[w as usize];
+                    let wt = sizing(q).recip();
+                    c = add(c, scale(q, wt));
+                    wsum += wt;
+                }
+                let c = scale(c, 1.0 / wsum);
+                let n = normals[v];
+                let d = sub(c, p);
+                let tangential = sub(d, scale(n, dot(d, n)));
+                sdf.project(add(p, scale(tangential, step)), newton)
+            })
+            .collect();
+        for (v, np) in moved.into_iter().enumerate() {
             let folds = vf[v].iter().any(|&fi| {
                 let f = mesh.faces[fi];
                 let pts = f.map(|x| mesh.verts[x as usize]);

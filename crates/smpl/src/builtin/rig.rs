@@ -305,7 +305,9 @@ fn belly(p: V3, n: V3, _: &[f64; NUM_JOINTS]) -> V3 {
 }
 
 fn weight_extra(p: V3, n: V3, w: &[f64; NUM_JOINTS]) -> V3 {
-    add(scale(belly(p, n, w), 0.6), scale(n, 0.004 * w[0]))
+    // Belly, and the waist's sides filling in above the hips.
+    let flank = bump([p[0].abs(), p[1], p[2]], [0.135, -0.16, 0.0], [0.04, 0.06, 0.09]);
+    add(scale(belly(p, n, w), 0.6), scale(n, 0.004 * w[0] + 0.012 * flank))
 }
 
 fn chest_extra(p: V3, n: V3, _: &[f64; NUM_JOINTS]) -> V3 {
