@@ -734,3 +734,17 @@ fn fuzz_npz_members_long() {
     fuzz_members(&pickle_path("tiny.npz"), 5000, 1);
     fuzz_members(&pickle_path("tiny_sparse_jreg.npz"), 5000, 2);
 }
+
+#[test]
+fn concurrent_saves_to_one_path_leave_one_valid_file() {
+    let dir = TempDir::new("concurrent");
+    let path = dir.file("m.npz");
+    let model = small();
+    std::thread::scope(|s| {
+        for _ in 0..4 {
+            s.spawn(|| model.save_npz(&path).unwrap());
+        }
+    });
+    assert_eq!(BodyModel::from_npz(&path).unwrap().data(), model.data());
+    assert_eq!(std::fs::read_dir(&dir.0).unwrap().count(), 1);
+}

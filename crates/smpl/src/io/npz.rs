@@ -106,7 +106,10 @@ pub(crate) fn save(path: &Path, data: &ModelData) -> Result<()> {
         .file_name()
         .ok_or_else(|| format_error(path, "the path has no file name"))?
         .to_string_lossy();
-    let tmp = path.with_file_name(format!(".{file_name}.{}.tmp", std::process::id()));
+    // Unique per process and call, so concurrent saves never share a temporary file.
+    static SAVES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let n = SAVES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = path.with_file_name(format!(".{file_name}.{}-{n}.tmp", std::process::id()));
     let write = || -> Result<()> {
         let file = File::create(&tmp).map_err(io_err)?;
         let mut zip = zip::ZipWriter::new(BufWriter::new(file));
