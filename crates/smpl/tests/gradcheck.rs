@@ -460,3 +460,29 @@ fn bad_inputs_give_typed_errors() {
     let out = model.forward(&ForwardInput::new(0, &[], Pose::Body(&[])), &mut ws).unwrap();
     assert!(out.vertices.is_empty());
 }
+
+#[test]
+fn omitted_upstream_gradients_are_zero() {
+    let mut rng = StdRng::seed_from_u64(8);
+    let nv = 33;
+    let model = BodyModel::new(random_model(&mut rng, nv, 10))
+        .unwrap()
+        .with_extra_keypoints(&[4, 9, 4])
+        .unwrap();
+    let nj = model.num_output_joints();
+    let betas: Vec<f32> = (0..20).map(|_| rng.gen_range(-1.0..1.0)).collect();
+    let pose: Vec<f32> = (0..144).map(|_| rng.gen_range(-1.0..1.0)).collect();
+    let gj: Vec<f32> = (0..2 * nj * 3).map(|_| rng.gen_range(-1.0..1.0)).collect();
+    let zeros_v = vec![0.0f32; 2 * nv * 3];
+    let zeros_j = vec![0.0f32; 2 * nj * 3];
+    let mut ws = Workspace::new();
+    model.forward(&ForwardInput::new(2, &betas, Pose::Full(&pose)), &mut ws).unwrap();
+    let a = model.vjp(&mut ws, None, Some(&gj)).unwrap().pose.to_vec();
+    let b = model.vjp(&mut ws, Some(&zeros_v), Some(&gj)).unwrap().pose.to_vec();
+    assert_eq!(a, b);
+    assert!(a.iter().any(|&x| x != 0.0));
+    let g = model.vjp(&mut ws, None, None).unwrap();
+    assert!(g.pose.iter().chain(g.betas).chain(g.transl).all(|&x| x == 0.0));
+    let c = model.vjp(&mut ws, Some(&zeros_v), Some(&zeros_j)).unwrap();
+    assert!(c.pose.iter().all(|&x| x == 0.0));
+}
