@@ -1,38 +1,7 @@
 //! The built-in body model: an SMPL-format model generated deterministically in code, so the
 //! whole project runs without the licence-restricted SMPL file.
 //!
-//! # How it is built
-//!
-//! 1. **Surface.** An implicit body, a smooth union (polynomial smooth-min) of about 60
-//!    ellipsoids, tapered capsules and rounded boxes (trunk, buttocks, chest, shoulders, neck,
-//!    skull, jaw, nose, ears, arms, a hand with a thumb and four fused fingers, legs, knees,
-//!    calves, heels and feet with flat soles), exactly mirror-symmetric, in SMPL's frame
-//!    (metres, y up, +x = the subject's left, +z = front), T-pose, about 1.72 m tall with the
-//!    pelvis joint at (0, -0.22, 0.03), soles at y = -1.165 and the top of the head at +0.555.
-//! 2. **Mesh.** Marching tetrahedra on a 1 cm grid gives a watertight, consistently oriented
-//!    surface; shortest-edge collapses (link condition, no folds; finer on hands, face and feet)
-//!    reduce it to exactly 6890 vertices and 13776 faces (genus 0: F = 2V - 4); edge flips even
-//!    out the valences and tangential relaxation with re-projection onto the implicit surface
-//!    evens out the triangles.
-//! 3. **Landmarks.** The vertices nearest the nose tip, eyes, ears, toes, heels and finger tips
-//!    are renumbered to smplx's extra-keypoint ids (nose 332, eyes 6260/2800, ears 4071/583,
-//!    left toes/heel 3216/3226/3387, right 6617/6624/6787, left finger tips thumb..pinky
-//!    2746/2319/2445/2556/2673, right 6191/5782/5905/6016/6133), so smplx's 45-joint layout
-//!    picks anatomically matching points.
-//! 4. **Rig.** Each joint owns a "core" capsule along the bone it moves. Skinning weights are
-//!    a Gaussian of the distance to each core's surface relative to the nearest core, limited
-//!    to the nearest core's joint and its tree neighbours and to four joints, then smoothed over
-//!    the mesh. The joint regressor takes the vertices in a ball around each rest joint with
-//!    Gaussian weights, exponentially tilted so that their weighted mean is exactly the joint
-//!    (nonnegative, rows sum to 1). Shape components move the cores' ends (the skeleton) and
-//!    grow the parts radially about their cores, plus a few local fields (belly, chest, head).
-//!    Pose correctives add, near each joint, a normal bulge growing with the bend
-//!    (`1 - cos`, from the trace of `R - I`) and an inner-side-in / outer-side-out shift
-//!    (`n . (R - I) b`, b the bone direction); at most about 1 cm at a right angle.
-//!
-//! Everything is f64 and single-threaded until the final f32 conversion, so the arrays are
-//! the same bytes on every run. Generation takes a fraction of a second once per process (the
-//! result is cached).
+//! See [`ModelData::builtin`] for how it is built and what its shape components do.
 
 mod body;
 mod math;
@@ -47,7 +16,7 @@ use mocap_types::{NUM_JOINTS, SMPL_PARENTS};
 use std::sync::OnceLock;
 
 /// Number of vertices of the built-in model (SMPL's count).
-pub const BUILTIN_NUM_VERTICES: usize = 6890;
+pub(crate) const BUILTIN_NUM_VERTICES: usize = 6890;
 
 /// Grid spacing of the marching-tetrahedra pass (metres).
 const GRID_STEP: f64 = 0.01;
@@ -71,9 +40,47 @@ impl ModelData {
     ///
     /// Generated in code on first use and cached; every call returns the same values.
     ///
-    /// Shape components (beta = +1): 0 taller (uniform +4.4%), 1 heavier (girth), 2 broader
-    /// shoulders, 3 broader hips, 4 longer legs, 5 longer arms, 6 larger head, 7 belly,
-    /// 8 deeper chest, 9 more muscular (see [`BodyModel::BUILTIN_SHAPE_COMPONENTS`]).
+    /// Shape components (beta = +1; negative values do the opposite, +-3 stays plausible):
+    /// 0 taller (uniform +4.4%, about +7.5 cm), 1 heavier (girth of trunk and limbs, belly,
+    /// waist), 2 broader shoulders, 3 broader hips, 4 longer legs, 5 longer arms, 6 larger
+    /// head, 7 belly, 8 deeper chest, 9 more muscular (limbs, neck, shoulders; slimmer waist).
+    /// See [`BodyModel::BUILTIN_SHAPE_COMPONENTS`].
+    ///
+    /// # How it is built
+    ///
+    /// 1. **Surface.** An implicit body, a smooth union (polynomial smooth-min) of about 60
+    ///    ellipsoids, tapered capsules and rounded boxes (trunk, buttocks, chest, shoulders,
+    ///    neck, skull, jaw, nose, ears, arms, a hand with a thumb and four fused fingers, legs,
+    ///    knees, calves, heels, feet with flat soles; shallow eye sockets carved out), exactly
+    ///    mirror-symmetric, in SMPL's frame (metres, y up, +x = the subject's left, +z = front),
+    ///    T-pose, 1.72 m tall, pelvis joint at (0, -0.22, 0.03), soles at y = -1.165 and the
+    ///    top of the head at +0.555.
+    /// 2. **Mesh.** Marching tetrahedra on a 1 cm grid give a watertight, consistently
+    ///    oriented surface; shortest-edge collapses (link condition, no folds; finer on hands,
+    ///    face and feet) reduce it to exactly 6890 vertices and 13776 faces (genus 0:
+    ///    F = 2V - 4); edge flips even out the valences and tangential relaxation with
+    ///    re-projection onto the implicit surface evens out the triangles.
+    /// 3. **Landmarks.** The vertices nearest the nose tip, eyes, ears, toes, heels and finger
+    ///    tips are renumbered to smplx's extra-keypoint ids (nose 332, eyes 6260/2800, ears
+    ///    4071/583, left big toe/small toe/heel 3216/3226/3387, right 6617/6624/6787, left
+    ///    thumb/index/middle/ring/pinky tips 2746/2319/2445/2556/2673, right
+    ///    6191/5782/5905/6016/6133), so smplx's 45-joint layout picks matching points.
+    /// 4. **Rig.** Each joint owns a "core" capsule along the bone it moves. Skinning weights
+    ///    are a Gaussian of the distance to each core's surface relative to the nearest core,
+    ///    limited to the nearest core's joint and its tree neighbours and to four joints, then
+    ///    smoothed over the mesh. The joint regressor takes the vertices in a ball around each
+    ///    rest joint with Gaussian weights, exponentially tilted so that their weighted mean is
+    ///    exactly the joint (nonnegative, rows sum to 1). Shape components move the cores'
+    ///    ends (the skeleton) and grow the parts perpendicular to their cores, plus a few local
+    ///    fields (belly, waist, chest, head). Pose correctives add, near each joint, a bulge
+    ///    along the normal growing with the bend (`1 - cos`, from the trace of `R - I`) and an
+    ///    inner-side-in, outer-side-out shift (`n . (R - I) b`, with `b` the bone direction);
+    ///    at most about 1 cm at a right angle.
+    ///
+    /// Everything is computed in f64 until the final f32 conversion; the parallel steps (grid
+    /// sampling, relaxation moves) compute each value independently, so the arrays are the same
+    /// bytes on every run and for any thread count. Generation takes about half a second of CPU
+    /// once per process; the result is cached and cloned.
     ///
     /// ```
     /// use mocap_smpl::ModelData;

@@ -506,3 +506,19 @@ fn npz_round_trip_is_bit_exact() {
     assert_eq!(back.data(), m.data());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn smplx_extra_keypoints_follow_the_pose() {
+    // smplx's 45-joint layout works on the built-in model (its vertex ids exist), and the
+    // keypoints move with their body parts.
+    let m = model().with_extra_keypoints(&SMPLH_EXTRA_VERTEX_IDS).unwrap();
+    assert_eq!(m.num_output_joints(), 45);
+    let mut p = [0.0f32; 72];
+    p[3 * 15 + 1] = 0.8; // head turned to its left
+    let (_, j) = pose(&m, &[0.0; 10], &p);
+    let (_, j0) = pose(&m, &[0.0; 10], &[0.0; 72]);
+    let nose = 24;
+    assert!(j[nose][0] - j0[nose][0] > 0.05, "nose follows the head turn");
+    let left_middle = 24 + 13;
+    assert!(j0[left_middle][0] > j0[22][0] + 0.05, "middle finger tip beyond the left hand joint");
+}
