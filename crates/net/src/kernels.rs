@@ -22,7 +22,7 @@ fn gemm_f32(
     n: usize,
     k: usize,
     dst: &mut [f32],
-    dst_rs: usize,
+    (dst_rs, dst_cs): (usize, usize),
     accumulate: bool,
     lhs: &[f32],
     (lhs_rs, lhs_cs): (usize, usize),
@@ -35,13 +35,15 @@ fn gemm_f32(
     if k == 0 {
         if !accumulate {
             for r in 0..m {
-                dst[r * dst_rs..r * dst_rs + n].fill(0.0);
+                for c in 0..n {
+                    dst[r * dst_rs + c * dst_cs] = 0.0;
+                }
             }
         }
         return;
     }
     let last = |rs: usize, cs: usize, rows: usize, cols: usize| (rows - 1) * rs + (cols - 1) * cs;
-    assert!(last(dst_rs, 1, m, n) < dst.len(), "gemm dst out of bounds");
+    assert!(last(dst_rs, dst_cs, m, n) < dst.len(), "gemm dst out of bounds");
     assert!(last(lhs_rs, lhs_cs, m, k) < lhs.len(), "gemm lhs out of bounds");
     assert!(last(rhs_rs, rhs_cs, k, n) < rhs.len(), "gemm rhs out of bounds");
     let par = if m * n * k < 64 * 64 * 64 {
@@ -57,7 +59,7 @@ fn gemm_f32(
             n,
             k,
             dst.as_mut_ptr(),
-            1,
+            dst_cs as isize,
             dst_rs as isize,
             accumulate,
             lhs.as_ptr(),
@@ -207,7 +209,7 @@ pub(crate) fn col2im_add(g: &ConvGeom, dcol: &[f32], dx: &mut [f32]) {
 pub(crate) fn conv_forward(g: &ConvGeom, x: &[f32], w: &[f32], col: &mut [f32], y: &mut [f32]) {
     im2col(g, x, col);
     let (r, kkc, co) = (g.out_rows(), g.kkc(), g.co);
-    gemm_f32(r, co, kkc, y, co, false, col, (kkc, 1), w, (1, kkc));
+    gemm_f32(r, co, kkc, y, (co, 1), false, col, (kkc, 1), w, (1, kkc));
 }
 
 /// Convolution backward. Adds the weight gradient into `dw` and (when given) the input gradient
@@ -226,10 +228,10 @@ pub(crate) fn conv_backward(
     im2col(g, x, col);
     let (r, kkc, co) = (g.out_rows(), g.kkc(), g.co);
     // dW (co x kkc) += dY^T (co x r) * col (r x kkc)
-    gemm_f32(co, kkc, r, dw, kkc, true, dy, (1, co), col, (kkc, 1));
+    gemm_f32(co, kkc, r, dw, (kkc, 1), true, dy, (1, co), col, (kkc, 1));
     if let Some(dx) = dx {
         // dcol (r x kkc) = dY (r x co) * W (co x kkc)
-        gemm_f32(r, kkc, co, dcol, kkc, false, dy, (co, 1), w, (kkc, 1));
+        gemm_f32(r, kkc, co, dcol, (kkc, 1), false, dy, (co, 1), w, (kkc, 1));
         col2im_add(g, dcol, dx);
     }
 }
@@ -247,22 +249,15 @@ pub(crate) fn dense_forward(
     slope: Option<f32>,
     y: &mut [f32],
 ) {
-    if b <= 2 {
-        // Matrix-vector products: one output feature per task, contiguous weight rows.
-        for s in 0..b {
-            let xs = &x[s * i..(s + 1) * i];
-            y[s * o..(s + 1) * o].par_chunks_mut(16).enumerate().for_each(|(chunk, ys)| {
-                for (j, yv) in ys.iter_mut().enumerate() {
-                    let oo = chunk * 16 + j;
-                    *yv = dot(&w[oo * i..(oo + 1) * i], xs) + bias[oo];
-                }
-            });
-        }
+    for s in 0..b {
+        y[s * o..(s + 1) * o].copy_from_slice(&bias[..o]);
+    }
+    if b <= DENSE_REVERSED_MAX_BATCH.load(std::sync::atomic::Ordering::Relaxed) {
+        // Small batch: y^T (o x b) += W (o x i) * x^T (i x b), so GEMM's long dimension is the
+        // output features (the order that makes batch 1 fast).
+        gemm_f32(o, b, i, y, (1, o), true, w, (i, 1), x, (1, i));
     } else {
-        for s in 0..b {
-            y[s * o..(s + 1) * o].copy_from_slice(&bias[..o]);
-        }
-        gemm_f32(b, o, i, y, o, true, x, (i, 1), w, (1, i));
+        gemm_f32(b, o, i, y, (o, 1), true, x, (i, 1), w, (1, i));
     }
     if let Some(a) = slope {
         y[..b * o].par_chunks_mut(4096).for_each(|c| {
@@ -275,23 +270,10 @@ pub(crate) fn dense_forward(
     }
 }
 
-/// Dot product with 16 independent accumulators (vectorises without fast-math).
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 16];
-    let n = a.len().min(b.len());
-    let (ca, cb) = (a[..n].chunks_exact(16), b[..n].chunks_exact(16));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for l in 0..16 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    let mut s: f32 = acc.iter().sum();
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
-}
+/// Largest batch for which [`dense_forward`] uses the reversed product order (a setting only so
+/// that the timing test can compare both orders).
+pub(crate) static DENSE_REVERSED_MAX_BATCH: std::sync::atomic::AtomicUsize =
+    std::sync::atomic::AtomicUsize::new(4);
 
 /// Dense layer backward. `y` is the layer output (after the activation, used for its sign) and
 /// `dy` its gradient; adds into `dw` (o x i) and `db`, and into `dx` (b x i) when given.
@@ -324,10 +306,10 @@ pub(crate) fn dense_backward(
         }
     }
     // dW (o x i) += dZ^T (o x b) * x (b x i)
-    gemm_f32(o, i, b, dw, i, true, &dz, (1, o), x, (i, 1));
+    gemm_f32(o, i, b, dw, (i, 1), true, &dz, (1, o), x, (i, 1));
     if let Some(dx) = dx {
         // dx (b x i) += dZ (b x o) * W (o x i)
-        gemm_f32(b, i, o, dx, i, true, &dz, (o, 1), w, (i, 1));
+        gemm_f32(b, i, o, dx, (i, 1), true, &dz, (o, 1), w, (i, 1));
     }
 }
 

@@ -569,4 +569,49 @@ mod tests {
         assert_eq!(p.tensor.as_vec(), vec![4.0, 5.0, 6.0]);
         assert_eq!(*shared, vec![1.0, 2.0, 3.0]);
     }
+
+    /// Timings of the ops on the shapes of `examples/dfdx_facts.rs` (dfdx's own modules):
+    /// `cargo test --release -p mocap-net --lib op_timings -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "timing printout, not a check"]
+    fn op_timings() {
+        let dev = Cpu::default();
+        let pool = Arc::new(Pool::default());
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        let median = |f: &mut dyn FnMut()| {
+            f();
+            let mut t: Vec<f64> = (0..5)
+                .map(|_| {
+                    let t0 = std::time::Instant::now();
+                    f();
+                    t0.elapsed().as_secs_f64() * 1e3
+                })
+                .collect();
+            t.sort_by(|a, b| a.total_cmp(b));
+            t[2]
+        };
+        let w = Param::new(&dev, (1024, 16384), rand_vec(&mut rng, 1024 * 16384)).unwrap();
+        let b = Param::new(&dev, (1024,), rand_vec(&mut rng, 1024)).unwrap();
+        let x = rand_vec(&mut rng, 16384);
+        use std::sync::atomic::Ordering::Relaxed;
+        for (order, max_b) in [("reversed (W x^T)", 4), ("direct (x W^T)", 0)] {
+            crate::kernels::DENSE_REVERSED_MAX_BATCH.store(max_b, Relaxed);
+            let ms = median(&mut || {
+                let xt = dev.tensor_from_vec(x.clone(), (1, 16384));
+                let _ = dense(xt, &w, &b, None, &pool, true).unwrap();
+            });
+            println!("mocap-net dense 16384 -> 1024, batch 1, {order}: {ms:.2} ms");
+        }
+        crate::kernels::DENSE_REVERSED_MAX_BATCH.store(4, Relaxed);
+        let gamma = Param::new(&dev, (64,), vec![1.0; 64]).unwrap();
+        let beta = Param::new(&dev, (64,), vec![0.0; 64]).unwrap();
+        let xv = rand_vec(&mut rng, 8 * 64 * 64 * 64);
+        let ms = median(&mut || {
+            let xt: Act4<OwnedTape<f32, Cpu>> =
+                dev.tensor_from_vec(xv.clone(), (8, 64, 64, 64)).put_tape(OwnedTape::default());
+            let (y, _) = bn_lrelu(xt, &gamma, &beta, BnUse::Batch(1e-5), 0.05, &pool).unwrap();
+            let _ = y.sum::<dfdx::shapes::Rank0, _>().backward();
+        });
+        println!("mocap-net fused BatchNorm + LeakyReLU, 8x64x64x64, train fwd+bwd: {ms:.2} ms");
+    }
 }
