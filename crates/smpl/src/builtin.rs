@@ -181,8 +181,10 @@ mod tests {
 
     #[test]
     fn generation_is_deterministic() {
+        // Two runs, one on a single thread: the same bytes.
         let a = generate();
-        let b = generate();
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let b = pool.install(generate);
         assert!(a == b, "two generations differ");
         let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
         assert_eq!(bits(&a.v_template), bits(&b.v_template));
