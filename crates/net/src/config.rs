@@ -66,6 +66,7 @@ impl std::fmt::Display for Preset {
 /// The network input: a square crop with RGB and/or one Gaussian heat map per 2D keypoint,
 /// stacked as channels (RGB first).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct InputSpec {
     /// Three RGB channels first.
     pub rgb: bool,
@@ -127,6 +128,7 @@ pub enum PoseForm {
 /// - translation: `(tx, ty) = trans * z` (metres);
 /// - focal length: `f = focal_nominal * exp(focal_log_scale * z)` (pixels).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct OutputScaling {
     /// Body pose form.
     pub pose_form: PoseForm,
@@ -158,8 +160,10 @@ impl Default for OutputScaling {
     }
 }
 
-/// Full network configuration (stored in checkpoints).
+/// Full network configuration (stored in checkpoints). In a pipeline file every field may be
+/// left out (defaults: [`NetConfig::new`] of [`Preset::Paper`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct NetConfig {
     /// Compiled size.
     pub preset: Preset,
@@ -175,6 +179,12 @@ pub struct NetConfig {
     pub bn_momentum: f32,
     /// Seed of the weight initialisation.
     pub seed: u64,
+}
+
+impl Default for NetConfig {
+    fn default() -> Self {
+        Self::new(Preset::Paper)
+    }
 }
 
 impl NetConfig {
@@ -249,6 +259,7 @@ pub enum BnMode {
 
 /// Adam settings (PyTorch semantics; `weight_decay` is L2 added to the gradient).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct AdamConfig {
     /// Learning rate.
     pub lr: f32,

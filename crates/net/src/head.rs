@@ -47,6 +47,7 @@ pub type PredictionGrad = Prediction;
 /// Weights of the supervised loss terms (each a mean of squared errors over its values; focal
 /// is compared as `ln f`, angles after wrapping the difference into (-pi, pi]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct SupervisionWeights {
     /// Body pose.
     pub pose: f32,

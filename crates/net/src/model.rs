@@ -898,6 +898,18 @@ mod tests {
     }
 
     #[test]
+    fn regressor_is_send_and_sync_and_config_parses_from_json_with_defaults() {
+        fn check<T: Send + Sync>() {}
+        check::<Regressor>();
+        let cfg: NetConfig =
+            serde_json::from_str(r#"{"preset": "light", "input": {"heatmaps": 0}}"#).unwrap();
+        assert_eq!(cfg.preset, Preset::Light);
+        assert_eq!(cfg.input, InputSpec { rgb: true, heatmaps: 0, size: 128 });
+        assert_eq!(cfg.leaky_slope, 0.05);
+        assert!(serde_json::from_str::<NetConfig>(r#"{"presett": "light"}"#).is_err());
+    }
+
+    #[test]
     fn errors_are_reported() {
         let mut net = tiny(0);
         let other = tiny(0);
