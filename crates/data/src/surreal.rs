@@ -204,6 +204,31 @@ impl SurrealInfo {
         Keypoints2d::all_confident(pts).ok()
     }
 
+    /// Frame `t`'s ground truth in this project's camera model (flipped frame; see the module
+    /// docs), with the root joints from `model` at the clip's shape (`shape[:, t]`, padded or
+    /// cut to the model's number of betas).
+    pub fn ground_truth(
+        &self,
+        t: usize,
+        model: &mocap_smpl::BodyModel,
+    ) -> Result<mocap_camera::SurrealGroundTruth> {
+        let frame = self.camera_frame(t).ok_or_else(|| {
+            DataError::field(
+                &self.path,
+                "pose",
+                format!("frame {t} out of range (T = {})", self.num_frames),
+            )
+        })?;
+        let mut betas = self.shape[t].clone();
+        betas.resize(model.num_betas(), 0.0);
+        let model_err =
+            |e: mocap_smpl::SmplError| DataError::field(&self.path, "shape", e.to_string());
+        let j = model.rest_joints(&betas).map_err(model_err)?;
+        let j0 = model.rest_joints(&vec![0.0; model.num_betas()]).map_err(model_err)?;
+        mocap_camera::surreal_ground_truth(&frame, [j[0], j[1], j[2]], [j0[0], j0[1], j0[2]])
+            .map_err(|e| DataError::field(&self.path, "pose", e.to_string()))
+    }
+
     /// Frame `t` as the camera crate's [`SurrealFrame`] (for `surreal_ground_truth`).
     pub fn camera_frame(&self, t: usize) -> Option<SurrealFrame> {
         Some(SurrealFrame {
@@ -439,12 +464,9 @@ mod tests {
         let raw = clip.info.joints2d[1][0];
         assert_eq!(f.keypoints.points()[0], [319.5 - raw[0], raw[1] - 0.5]);
         assert!(clip.frame(3).is_err());
-        let gt = mocap_camera::surreal_ground_truth(
-            &clip.info.camera_frame(0).unwrap(),
-            [0.0; 3],
-            [0.0; 3],
-        );
-        assert!(gt.is_ok());
+        let gt = clip.info.ground_truth(0, &mocap_smpl::BodyModel::builtin()).unwrap();
+        assert_eq!(&gt.body_pose[..], &clip.info.pose[0][3..]);
+        assert!(clip.info.ground_truth(5, &mocap_smpl::BodyModel::builtin()).is_err());
     }
 
     #[test]
