@@ -522,8 +522,28 @@ impl Regressor {
         Ctx { pool: self.pool.clone(), slope: self.cfg.leaky_slope, eps: self.cfg.bn_eps }
     }
 
-    fn decode_all(&self, raw: &[f32]) -> Vec<Prediction> {
-        raw.chunks(self.num_raw_outputs()).map(|z| head::decode(&self.cfg.output, z)).collect()
+    /// Decodes every sample; a non-finite parameter (e.g. an overflowing focal length) is an
+    /// error rather than a silent NaN downstream.
+    fn decode_all(&self, raw: &[f32]) -> Result<Vec<Prediction>, NetError> {
+        raw.chunks(self.num_raw_outputs())
+            .enumerate()
+            .map(|(i, z)| {
+                let p = head::decode(&self.cfg.output, z);
+                let finite = p
+                    .pose
+                    .iter()
+                    .chain(&p.betas)
+                    .chain(&p.angles)
+                    .chain(&p.trans)
+                    .all(|v| v.is_finite())
+                    && p.focal.is_finite();
+                if finite {
+                    Ok(p)
+                } else {
+                    Err(NetError::NonFinite { what: format!("decoded prediction of sample {i}") })
+                }
+            })
+            .collect()
     }
 
     /// Raw outputs with frozen weights and running BatchNorm statistics (no tape).
@@ -546,7 +566,7 @@ impl Regressor {
     /// Inference: decoded predictions with frozen weights and running BatchNorm statistics.
     pub fn infer(&self, images: &[f32]) -> Result<Vec<Prediction>, NetError> {
         let raw = self.infer_raw(images)?;
-        Ok(self.decode_all(&raw))
+        self.decode_all(&raw)
     }
 
     /// Training-mode forward that records the tape. With [`BnMode::BatchStats`] the running
@@ -584,7 +604,7 @@ impl Regressor {
                 layer.update_running(st, *rows, m);
             }
         }
-        let predictions = self.decode_all(&raw);
+        let predictions = self.decode_all(&raw)?;
         Ok(TrainForward { out, raw, predictions, owner: self.id })
     }
 
@@ -907,6 +927,19 @@ mod tests {
         assert_eq!(cfg.input, InputSpec { rgb: true, heatmaps: 0, size: 128 });
         assert_eq!(cfg.leaky_slope, 0.05);
         assert!(serde_json::from_str::<NetConfig>(r#"{"presett": "light"}"#).is_err());
+    }
+
+    #[test]
+    fn planar_input_is_transposed_to_nhwc() {
+        let net = tiny(0);
+        let (c, s) = (net.config().input.channels(), net.config().input.size);
+        let mut img = vec![0.0f32; c * s * s];
+        // Channel 2, row 5, column 7.
+        img[(2 * s + 5) * s + 7] = 1.0;
+        let (b, x) = net.input(&img).unwrap();
+        assert_eq!(b, 1);
+        let hot: Vec<usize> = (0..x.len()).filter(|&i| x[i] != 0.0).collect();
+        assert_eq!(hot, vec![(5 * s + 7) * c + 2]);
     }
 
     #[test]
