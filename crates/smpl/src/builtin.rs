@@ -107,6 +107,8 @@ fn template_mesh() -> Mesh {
         mesher::flip_for_valence(&mut mesh, 3);
         mesher::relax(&mut mesh, &sdf, 4, 0.5);
     }
+    let mut mesh = mesher::fix_slivers(&mesh, &sdf, 0.2);
+    mesher::relax(&mut mesh, &sdf, 2, 0.5);
     renumber_landmarks(&mesh)
 }
 

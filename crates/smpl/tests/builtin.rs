@@ -139,6 +139,18 @@ fn closed_oriented_genus_zero() {
     let mut used = vec![false; nv];
     d.faces.iter().flatten().for_each(|&v| used[v as usize] = true);
     assert!(used.iter().all(|&u| u));
+    // No slivers or coincident vertices.
+    let v = verts_of(&d.v_template);
+    for f in &d.faces {
+        let [a, b, c] = f.map(|i| v[i as usize]);
+        let l2 = dot(sub(b, a), sub(b, a)) + dot(sub(c, b), sub(c, b)) + dot(sub(a, c), sub(a, c));
+        let area2 = dot(cross(sub(b, a), sub(c, a)), cross(sub(b, a), sub(c, a))).sqrt();
+        let q = 2.0 * 3f64.sqrt() * area2 / l2;
+        assert!(q > 0.1, "face {f:?} is a sliver (quality {q})");
+        for (p, q) in [(a, b), (b, c), (c, a)] {
+            assert!(dot(sub(p, q), sub(p, q)).sqrt() > 1e-3, "edge shorter than 1 mm in {f:?}");
+        }
+    }
     let vol = signed_volume(&verts_of(&d.v_template), &d.faces);
     assert!((0.05..0.09).contains(&vol), "volume {vol} m^3 (expected ~0.065, positive)");
 }

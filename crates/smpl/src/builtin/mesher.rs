@@ -461,6 +461,86 @@ pub(crate) fn decimate(mesh: &Mesh, target: usize) -> Mesh {
     d.finish()
 }
 
+/// Triangle quality `4 sqrt(3) area / sum of squared edge lengths`: 1 for an equilateral
+/// triangle, 0 for a degenerate one.
+pub(crate) fn quality(a: V3, b: V3, c: V3) -> f64 {
+    let l2 = dot(sub(b, a), sub(b, a)) + dot(sub(c, b), sub(c, b)) + dot(sub(a, c), sub(a, c));
+    if l2 <= 0.0 {
+        return 0.0;
+    }
+    2.0 * 3f64.sqrt() * norm(tri_normal(a, b, c)) / l2
+}
+
+/// Removes slivers (faces of quality below `min_quality`) by collapsing their shortest edge,
+/// then restores the vertex count by splitting the longest edges (relative to [`sizing`]) at
+/// their midpoints projected onto the surface. The count, closedness and orientation are kept.
+pub(crate) fn fix_slivers(mesh: &Mesh, sdf: &BodySdf, min_quality: f64) -> Mesh {
+    let target = mesh.verts.len();
+    let mut d = Decimator::new(mesh);
+    for _ in 0..4 {
+        let mut any = false;
+        for fi in 0..d.faces.len() {
+            if !d.face_alive[fi] {
+                continue;
+            }
+            let f = d.faces[fi];
+            let p = f.map(|v| d.pos[v as usize]);
+            if quality(p[0], p[1], p[2]) >= min_quality {
+                continue;
+            }
+            // Shortest edge first, then the others.
+            let mut edges: Vec<(f64, u32, u32)> =
+                (0..3).map(|e| (norm(sub(p[e], p[(e + 1) % 3])), f[e], f[(e + 1) % 3])).collect();
+            edges.sort_by(|x, y| x.0.total_cmp(&y.0));
+            for &(_, a, b) in &edges {
+                if d.try_collapse(a.min(b), a.max(b)) {
+                    any = true;
+                    break;
+                }
+            }
+        }
+        if !any {
+            break;
+        }
+    }
+    let mut out = d.finish();
+    while out.verts.len() < target {
+        split_longest_edge(&mut out, sdf);
+    }
+    out
+}
+
+/// Splits the longest edge (relative to [`sizing`]) of the mesh at its projected midpoint.
+fn split_longest_edge(mesh: &mut Mesh, sdf: &BodySdf) {
+    let mut best = (f64::NEG_INFINITY, 0usize, 0usize);
+    for (fi, f) in mesh.faces.iter().enumerate() {
+        for e in 0..3 {
+            let (a, b) = (mesh.verts[f[e] as usize], mesh.verts[f[(e + 1) % 3] as usize]);
+            let len = norm(sub(a, b)) / sizing(lerp(a, b, 0.5));
+            if len > best.0 {
+                best = (len, fi, e);
+            }
+        }
+    }
+    let (_, f0, e) = best;
+    let t = mesh.faces[f0];
+    let (a, b, c) = (t[e], t[(e + 1) % 3], t[(e + 2) % 3]);
+    let Some(f1) = mesh.faces.iter().position(|g| g.contains(&a) && g.contains(&b) && *g != t)
+    else {
+        return;
+    };
+    let g = mesh.faces[f1];
+    let Some(dv) = g.iter().copied().find(|&v| v != a && v != b) else { return };
+    let m = sdf.project(lerp(mesh.verts[a as usize], mesh.verts[b as usize], 0.5), 3);
+    mesh.verts.push(m);
+    let mi = (mesh.verts.len() - 1) as u32;
+    // (a, b, c) and (b, a, d) become (a, m, c), (m, b, c), (b, m, d), (m, a, d).
+    mesh.faces[f0] = [a, mi, c];
+    mesh.faces[f1] = [b, mi, dv];
+    mesh.faces.push([mi, b, c]);
+    mesh.faces.push([mi, a, dv]);
+}
+
 /// Sorted neighbour lists of every vertex.
 pub(crate) fn vertex_neighbours(mesh: &Mesh) -> Vec<Vec<u32>> {
     let mut nb = vec![Vec::new(); mesh.verts.len()];
@@ -551,6 +631,11 @@ pub(crate) fn flip_for_valence(mesh: &mut Mesh, passes: usize) {
                 let ok = |nn: V3| norm(nn) > 1e-14 && dot(nn, n_old) > 0.9 * norm(nn) * norm(n_old);
                 if !ok(n1) || !ok(n2) || dot(n1, n2) < 0.8 * norm(n1) * norm(n2) {
                     continue;
+                }
+                let q = |t: [u32; 3]| quality(p(t[0]), p(t[1]), p(t[2]));
+                let q_old = q([a, b, c]).min(q([b, a, d]));
+                if q(t1).min(q(t2)) < q_old.min(0.3) {
+                    continue; // would create a sliver
                 }
                 mesh.faces[f0] = t1;
                 mesh.faces[f1] = t2;
