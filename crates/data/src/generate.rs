@@ -44,7 +44,8 @@ pub enum Background {
 pub enum FrameMode {
     /// The full frame (and the crop resampled from it).
     Full,
-    /// Only the person crop, rendered directly at `crop_size` (full-frame images are absent).
+    /// Only the person crop, rendered directly at `crop_size`: the frame is the crop (keypoints,
+    /// masks, flow and depth are in crop pixels; the crop transform maps them back).
     CropOnly,
 }
 
@@ -440,18 +441,20 @@ impl Generator {
             let kp = smpl_to_openpose(&kp, cfg.keypoint_layout);
             let noisy_mask = cfg.noise.mask.apply(&mut noise_rng, &mask);
             let noisy_flow = flow.as_ref().map(|f| cfg.noise.flow.apply(&mut noise_rng, f));
+            // In crop-only mode the rendered crop is the frame (and the sequence folder is a
+            // video folder of crops); full frames also carry the resampled crop.
             let crop_rgb = match cfg.mode {
-                FrameMode::Full => resample_crop(&rgb, &crop),
-                FrameMode::CropOnly => rgb.clone(),
+                FrameMode::Full => Some(resample_crop(&rgb, &crop)),
+                FrameMode::CropOnly => None,
             };
             let data = FrameData {
-                rgb: (cfg.mode == FrameMode::Full).then_some(rgb),
+                rgb: Some(rgb),
                 mask: Some(noisy_mask),
                 parts: Some(parts),
                 depth: Some(depth),
                 flow: noisy_flow,
                 keypoints: Some(kp),
-                crop_rgb: Some(crop_rgb),
+                crop_rgb,
             };
             frames.push(data);
             truth_masks.push(mask);
@@ -1225,8 +1228,8 @@ mod tests {
         let g = generator(cfg);
         let s = g.sequence(3, 0).unwrap();
         let f = &s.frames[0];
-        assert!(f.rgb.is_none());
-        assert_eq!(f.crop_rgb.as_ref().unwrap().dimensions(), (64, 64));
+        assert!(f.crop_rgb.is_none());
+        assert_eq!(f.rgb.as_ref().unwrap().dimensions(), (64, 64));
         let crop = s.truth.frames[0].crop.unwrap().to_crop(Path::new("x")).unwrap();
         // Joints in crop space are inside the crop, and the person fills a good part of it.
         for j in &s.truth.frames[0].joints2d {
@@ -1237,6 +1240,35 @@ mod tests {
         let rows: Vec<usize> = s.truth_masks[0].foreground_pixels().map(|(_, y)| y).collect();
         let span = rows.iter().max().unwrap() - rows.iter().min().unwrap();
         assert!(span > 32 && span < 64, "person spans {span} of 64 rows");
+    }
+
+    #[test]
+    fn written_datasets_read_back_as_video_folders() {
+        let cfg = GeneratorConfig {
+            mode: FrameMode::CropOnly,
+            crop_size: 48,
+            num_frames: 3,
+            ..small_cfg()
+        };
+        let g = generator(cfg);
+        let dir = std::env::temp_dir().join(format!("mocap-ds-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let index = g.write_dataset(&dir, 2, 2, 2).unwrap();
+        assert_eq!(format::read_index(&dir).unwrap().sequences, index.sequences);
+        assert!(dir.join("contact_sheet.png").exists());
+        let v = crate::video::VideoFolder::open(&dir.join("seq_00001")).unwrap();
+        assert_eq!(v.len(), 3);
+        assert!(
+            v.keypoints.is_complete() && v.masks.is_complete() && v.flow.is_complete(),
+            "{}",
+            v.summary()
+        );
+        let (kp, layout) = v.keypoints(2).unwrap().unwrap();
+        assert_eq!((kp.len(), layout), (25, OpenPoseLayout::Body25));
+        assert_eq!(v.frame(0).unwrap().dimensions(), (48, 48));
+        let t = format::read_truth_json(&dir.join("seq_00001")).unwrap();
+        assert_eq!(t.frames, g.sequence(2, 1).unwrap().truth.frames);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -1252,7 +1284,7 @@ mod tests {
             got.lock().unwrap().push((
                 i,
                 s.truth.frames[1].joints2d.clone(),
-                s.frames[1].crop_rgb.clone(),
+                s.frames[1].rgb.clone(),
             ));
             Ok(i)
         })
@@ -1262,7 +1294,7 @@ mod tests {
         for (i, j2, crop) in got {
             let s = g.sequence(9, i).unwrap();
             assert_eq!(s.truth.frames[1].joints2d, j2);
-            assert_eq!(s.frames[1].crop_rgb, crop);
+            assert_eq!(s.frames[1].rgb, crop);
         }
         assert!(Generator::new(
             BodyModel::builtin(),
