@@ -27,7 +27,7 @@ echo "== building the Rust benches" >&2
 (cd "$ROOT" && cargo bench -p mocap-smpl --bench timing --no-run >&2)
 if [ "$CRITERION" = 1 ]; then
   echo "== criterion bench (crates/smpl/benches/forward.rs)" >&2
-  (cd "$ROOT" && cargo bench -p mocap-smpl --bench forward 2>&1 | grep -E "^smpl_full|time:" | tee "$TMP/criterion.txt")
+  (cd "$ROOT" && cargo bench -p mocap-smpl --bench forward 2>&1 | grep -E "^smpl_full|time:" | grep -v "%" | tee "$TMP/criterion.txt")
 fi
 
 echo "== converting full_model.npz -> full_model.pkl for smplx" >&2

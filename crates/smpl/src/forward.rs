@@ -119,6 +119,28 @@ impl BodyModel {
             check_values("transl", t, 3, b)?;
         }
 
+        // One hand-off into rayon's pool per call: the stages below then split and join on
+        // pool threads without further wake-ups of the calling thread.
+        rayon::scope(|_| self.forward_in_pool(input, pose, per, ws));
+        Ok(Output {
+            batch: b,
+            num_vertices: self.nv,
+            num_joints: self.num_output_joints(),
+            vertices: &ws.vertices,
+            joints: &ws.joints,
+        })
+    }
+
+    /// The stages of [`BodyModel::forward`] on validated input (`pose` has `per` values per
+    /// sample, 72 or 69).
+    fn forward_in_pool(
+        &self,
+        input: &ForwardInput<'_>,
+        pose: &[f32],
+        per: usize,
+        ws: &mut Workspace,
+    ) {
+        let b = input.batch;
         ws.prepare_forward(self, b);
         let nx = self.nb + NUM_POSE_BLEND;
         let n3 = 3 * self.nv;
@@ -173,13 +195,6 @@ impl BodyModel {
         }
 
         ws.model_id = self.id;
-        Ok(Output {
-            batch: b,
-            num_vertices: self.nv,
-            num_joints: nj,
-            vertices: &ws.vertices,
-            joints: &ws.joints,
-        })
     }
 
     /// Rest joints, rotations, pose feature and kinematic chain of one sample.

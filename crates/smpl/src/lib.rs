@@ -21,6 +21,16 @@
 //! * Bad inputs (wrong lengths, NaN or infinite values) give [`SmplError::BadInput`] naming the
 //!   argument; nothing panics.
 //!
+//! # Precision and deliberate deviations from smplx
+//! * Inputs and outputs are f32. Rotations (Rodrigues, with smplx's shift: `theta = |r + 1e-8|`,
+//!   `k = r / theta`, so `r = 0` gives exactly `I`) and the kinematic chain run in f64 (24
+//!   joints: negligible cost); the rest joints come from the joint regressor applied once, in
+//!   f64, to the template and to each shape direction (joint regression is linear in the
+//!   betas), instead of regressing the shaped vertices per call as smplx does: the same
+//!   quantity, more accurately. Blend shapes and skinning run in f32.
+//! * At the one point where smplx divides by zero (`r = -1e-8 (1, 1, 1)`, giving NaN) the
+//!   rotation is the first-order `I + [r]x` instead.
+//!
 //! Batches are threaded with rayon over samples and vertex chunks (so one mesh also uses every
 //! core). The dominant cost is the `(NB + 207) x 3V` blend-shape matrix (17 MB for SMPL), read
 //! once per call by cache-tiled kernels (AVX-512 / AVX2 chosen at run time).

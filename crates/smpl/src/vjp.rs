@@ -59,6 +59,20 @@ impl BodyModel {
             check_values("grad_joints", g, 3 * nj, b)?;
         }
 
+        rayon::scope(|_| self.vjp_in_pool(ws, grad_vertices, grad_joints));
+        Ok(Gradients { batch: b, betas: &ws.g_betas, pose: &ws.g_pose, transl: &ws.g_transl })
+    }
+
+    /// The stages of [`BodyModel::vjp`] on validated input, run inside rayon's pool.
+    fn vjp_in_pool(
+        &self,
+        ws: &mut Workspace,
+        grad_vertices: Option<&[f32]>,
+        grad_joints: Option<&[f32]>,
+    ) {
+        let b = ws.batch;
+        let nj = self.num_output_joints();
+        let (nb, n3, nx) = (self.nb, 3 * self.nv, self.nb + NUM_POSE_BLEND);
         // The vertex gradient, with the extra keypoints' gradients scattered onto their
         // vertices (extras are copies of vertices, after transl).
         let extras = !self.extra_ids.is_empty() && grad_joints.is_some();
@@ -134,8 +148,6 @@ impl BodyModel {
                     partial.chunks_exact(b * PARTIAL).map(|p| &p[i * PARTIAL..(i + 1) * PARTIAL]);
                 self.sample_vjp(s, part, &g_x[i * nx..(i + 1) * nx], gj, gb, gp, gt);
             });
-
-        Ok(Gradients { batch: b, betas: &ws.g_betas, pose: &ws.g_pose, transl: &ws.g_transl })
     }
 
     /// Gradient of one sample through the chain, Rodrigues and the joint regression.
