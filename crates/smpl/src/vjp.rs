@@ -51,7 +51,7 @@ impl BodyModel {
         }
         let b = ws.batch;
         let nj = self.num_output_joints();
-        let (nb, n3, nx) = (self.nb, 3 * self.nv, self.nb + NUM_POSE_BLEND);
+        let n3 = 3 * self.nv;
         if let Some(g) = grad_vertices {
             check_values("grad_vertices", g, n3, b)?;
         }
