@@ -395,9 +395,9 @@ pub(crate) fn bn_lrelu_forward(
         .zip(x[..rows * c].par_chunks(rows_per * c))
         .for_each(|(ys, xs)| {
             for (yr, xr) in ys.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
-                for j in 0..c {
-                    let z = a[j] * xr[j] + bb[j];
-                    yr[j] = if z > 0.0 { z } else { z * slope };
+                for (((y, x), a), b) in yr.iter_mut().zip(xr).zip(&a).zip(&bb) {
+                    let z = a * x + b;
+                    *y = if z > 0.0 { z } else { z * slope };
                 }
             }
         });
@@ -422,17 +422,24 @@ pub(crate) fn bn_lrelu_backward(
     dbeta: &mut [f32],
     dx: &mut [f32],
 ) {
-    let dz_at = |r: usize, j: usize| -> (f32, f32) {
-        let xhat = (x[r * c + j] - mean[j]) * inv_std[j];
-        let z = gamma[j] * xhat + beta[j];
-        let g = dy[r * c + j];
-        (if z > 0.0 { g } else { g * slope }, xhat)
-    };
+    // Per channel: z = a * x + shift (the pre-activation), xhat = (x - mean) * inv_std.
+    let a: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
+    let shift: Vec<f32> = beta.iter().zip(mean).zip(&a).map(|((b, m), a)| b - a * m).collect();
     let sums = channel_reduce(rows, c, 2, |r, acc| {
-        for j in 0..c {
-            let (dz, xhat) = dz_at(r, j);
-            acc[j] += dz as f64;
-            acc[c + j] += (dz * xhat) as f64;
+        let (s_dz, s_dzx) = acc.split_at_mut(c);
+        let (xr, gr) = (&x[r * c..(r + 1) * c], &dy[r * c..(r + 1) * c]);
+        for (((((s1, s2), x), g), (a, sh)), (m, is)) in s_dz
+            .iter_mut()
+            .zip(s_dzx.iter_mut())
+            .zip(xr)
+            .zip(gr)
+            .zip(a.iter().zip(&shift))
+            .zip(mean.iter().zip(inv_std))
+        {
+            let z = a * x + sh;
+            let dz = if z > 0.0 { *g } else { g * slope };
+            *s1 += dz as f64;
+            *s2 += (dz * ((x - m) * is)) as f64;
         }
     });
     let (sum_dz, sum_dzx) = sums.split_at(c);
@@ -441,20 +448,30 @@ pub(crate) fn bn_lrelu_backward(
         dgamma[j] += sum_dzx[j] as f32;
     }
     let n = rows as f64;
-    let mdz: Vec<f32> = sum_dz.iter().map(|s| (s / n) as f32).collect();
-    let mdzx: Vec<f32> = sum_dzx.iter().map(|s| (s / n) as f32).collect();
-    let scale: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
+    // dx = a * (dz - mean(dz) - xhat * mean(dz * xhat)) with batch statistics, a * dz otherwise.
+    let (mdz, mdzx): (Vec<f32>, Vec<f32>) = if batch_stats {
+        (
+            sum_dz.iter().map(|s| (s / n) as f32).collect(),
+            sum_dzx.iter().map(|s| (s / n) as f32).collect(),
+        )
+    } else {
+        (vec![0.0; c], vec![0.0; c])
+    };
     let rows_per = (16384 / c).max(1);
     dx[..rows * c].par_chunks_mut(rows_per * c).enumerate().for_each(|(ch, dxs)| {
         for (k, dxr) in dxs.chunks_exact_mut(c).enumerate() {
             let r = ch * rows_per + k;
-            for j in 0..c {
-                let (dz, xhat) = dz_at(r, j);
-                dxr[j] += if batch_stats {
-                    scale[j] * (dz - mdz[j] - xhat * mdzx[j])
-                } else {
-                    scale[j] * dz
-                };
+            let (xr, gr) = (&x[r * c..(r + 1) * c], &dy[r * c..(r + 1) * c]);
+            for ((((d, x), g), (a, sh)), ((m, is), (m1, m2))) in dxr
+                .iter_mut()
+                .zip(xr)
+                .zip(gr)
+                .zip(a.iter().zip(&shift))
+                .zip(mean.iter().zip(inv_std).zip(mdz.iter().zip(&mdzx)))
+            {
+                let z = a * x + sh;
+                let dz = if z > 0.0 { *g } else { g * slope };
+                *d += a * (dz - m1 - (x - m) * is * m2);
             }
         }
     });
