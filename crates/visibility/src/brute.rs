@@ -20,50 +20,49 @@ fn cross(a: V, b: V) -> V {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
-/// A triangle in f64 as `(v0, e1, e2)`.
-fn tri(vertices: &[[f32; 3]], f: [u32; 3]) -> (V, V, V) {
-    let g = |i: u32| vertices[i as usize].map(|x| x as f64);
-    let (a, b, c) = (g(f[0]), g(f[1]), g(f[2]));
-    (a, sub(b, a), sub(c, a))
+/// A triangle's corners in f64.
+fn tri(vertices: &[[f32; 3]], f: [u32; 3]) -> [V; 3] {
+    f.map(|i| vertices[i as usize].map(|x| x as f64))
 }
 
-/// Edge-inclusive, two-sided Moeller-Trumbore in f64 from the origin along `d`:
-/// `Some((t, u, v))` for a hit with `t` in `[tmin, tmax]`.
-pub fn intersect_f64(v0: V, e1: V, e2: V, d: V, tmin: f64, tmax: f64) -> Option<(f64, f64, f64)> {
-    let p = cross(d, e2);
-    let det = dot(e1, p);
-    if det == 0.0 {
+/// The edge-function test of [`crate::MeshBvh`] in f64, for the ray `t d` from the origin:
+/// `Some((t, [wa, wb, wc]))` (barycentrics of the corners) for a hit with `t` in `[tmin, tmax]`.
+pub fn intersect_f64(tri: [V; 3], d: V, tmin: f64, tmax: f64) -> Option<(f64, [f64; 3])> {
+    let [a, b, c] = tri;
+    let (wa, wb, wc) = (dot(d, cross(b, c)), dot(d, cross(c, a)), dot(d, cross(a, b)));
+    let pos = wa >= 0.0 && wb >= 0.0 && wc >= 0.0;
+    let neg = wa <= 0.0 && wb <= 0.0 && wc <= 0.0;
+    let n = cross(sub(b, a), sub(c, a));
+    let den = dot(d, n);
+    if !(pos || neg) || den == 0.0 {
         return None;
     }
-    let inv = 1.0 / det;
-    let s = [-v0[0], -v0[1], -v0[2]];
-    let u = dot(s, p) * inv;
-    if !(0.0..=1.0).contains(&u) {
-        return None;
-    }
-    let q = cross(s, e1);
-    let v = dot(d, q) * inv;
-    if v < 0.0 || u + v > 1.0 {
-        return None;
-    }
-    let t = dot(e2, q) * inv;
-    (t >= tmin && t <= tmax).then_some((t, u, v))
+    let t = dot(n, a) / den;
+    let s = wa + wb + wc;
+    (t >= tmin && t <= tmax).then_some((t, [wa / s, wb / s, wc / s]))
 }
 
-/// The closest hit from the origin along `dir` over all faces: `(face, t, (u, v))`.
+fn centroid(t: [V; 3]) -> V {
+    std::array::from_fn(|k| (t[0][k] + t[1][k] + t[2][k]) / 3.0)
+}
+
+fn degenerate(t: [V; 3]) -> bool {
+    cross(sub(t[1], t[0]), sub(t[2], t[0])) == [0.0; 3]
+}
+
+/// The closest hit from the origin along `dir` over all faces: `(face, t, barycentrics)`.
 /// Faces are assumed valid (indices in range).
 pub fn brute_force_closest_hit(
     vertices: &[[f32; 3]],
     faces: &[[u32; 3]],
     dir: [f64; 3],
-) -> Option<(u32, f64, [f64; 2])> {
-    let mut best: Option<(u32, f64, [f64; 2])> = None;
+) -> Option<(u32, f64, [f64; 3])> {
+    let mut best: Option<(u32, f64, [f64; 3])> = None;
     for (k, &f) in faces.iter().enumerate() {
-        let (v0, e1, e2) = tri(vertices, f);
         let tmax = best.map_or(f64::INFINITY, |b| b.1);
-        if let Some((t, u, v)) = intersect_f64(v0, e1, e2, dir, 0.0, tmax) {
+        if let Some((t, w)) = intersect_f64(tri(vertices, f), dir, 0.0, tmax) {
             if best.is_none_or(|b| t < b.1) {
-                best = Some((k as u32, t, [u, v]));
+                best = Some((k as u32, t, w));
             }
         }
     }
@@ -77,19 +76,14 @@ pub fn brute_force_facet_visibility(
     faces: &[[u32; 3]],
     eps: f64,
 ) -> Vec<bool> {
-    let tris: Vec<(V, V, V)> = faces.iter().map(|&f| tri(vertices, f)).collect();
+    let tris: Vec<[V; 3]> = faces.iter().map(|&f| tri(vertices, f)).collect();
     tris.iter()
-        .map(|&(v0, e1, e2)| {
-            let n = cross(e1, e2);
-            let c = [
-                v0[0] + (e1[0] + e2[0]) / 3.0,
-                v0[1] + (e1[1] + e2[1]) / 3.0,
-                v0[2] + (e1[2] + e2[2]) / 3.0,
-            ];
-            if n == [0.0; 3] || c == [0.0; 3] {
+        .map(|&t| {
+            let c = centroid(t);
+            if degenerate(t) || c == [0.0; 3] {
                 return false;
             }
-            !tris.iter().any(|&(w0, f1, f2)| intersect_f64(w0, f1, f2, c, 0.0, 1.0 - eps).is_some())
+            !tris.iter().any(|&o| intersect_f64(o, c, 0.0, 1.0 - eps).is_some())
         })
         .collect()
 }
@@ -99,12 +93,7 @@ pub fn brute_force_facet_visibility(
 pub fn brute_force_facet_visibility_strict(vertices: &[[f32; 3]], faces: &[[u32; 3]]) -> Vec<bool> {
     (0..faces.len())
         .map(|k| {
-            let (v0, e1, e2) = tri(vertices, faces[k]);
-            let c = [
-                v0[0] + (e1[0] + e2[0]) / 3.0,
-                v0[1] + (e1[1] + e2[1]) / 3.0,
-                v0[2] + (e1[2] + e2[2]) / 3.0,
-            ];
+            let c = centroid(tri(vertices, faces[k]));
             brute_force_closest_hit(vertices, faces, c).is_some_and(|h| h.0 as usize == k)
         })
         .collect()
@@ -132,11 +121,11 @@ pub fn brute_force_render(
                 (j as f64 - intrinsics.cy as f64) / intrinsics.fy as f64,
                 1.0,
             ];
-            if let Some((f, t, [u, v])) = brute_force_closest_hit(vertices, faces, d) {
+            if let Some((f, t, b)) = brute_force_closest_hit(vertices, faces, d) {
                 let k = j * w + i;
                 r.face[k] = f;
                 r.depth[k] = t as f32;
-                r.bary[k] = [(1.0 - u - v) as f32, u as f32, v as f32];
+                r.bary[k] = b.map(|x| x as f32);
             }
         }
     }

@@ -26,8 +26,9 @@
 //! assert!(seen > 0 && seen < mesh.faces.len());
 //!
 //! let img = bvh.render(&Intrinsics::new(200.0, [31.5, 31.5], 64, 64)).unwrap();
-//! assert_ne!(img.face[32 * 64 + 32], NO_FACE); // the torso is in the middle
-//! assert!((img.depth[32 * 64 + 32] - 2.84).abs() < 0.05);
+//! let centre = 32 * 64 + 32;
+//! assert_ne!(img.face[centre], NO_FACE); // the forearm crosses the torso in the middle
+//! assert!(img.depth[centre] > 2.6 && img.depth[centre] < 2.85);
 //! ```
 
 pub mod brute;
@@ -38,6 +39,6 @@ pub mod shapes;
 mod visibility;
 
 pub use error::{Result, VisibilityError};
-pub use mesh::{MeshBvh, UpdatePolicy, NO_FACE};
+pub use mesh::{BuildQuality, MeshBvh, UpdatePolicy, NO_FACE};
 pub use render::{Intrinsics, Render};
 pub use visibility::{vertex_visibility, visibility_batch, BatchOptions, Visibility, DEFAULT_EPS};

@@ -14,70 +14,111 @@ use crate::error::{Result, VisibilityError};
 /// Face id of background pixels and of rays that hit nothing.
 pub const NO_FACE: u32 = u32::MAX;
 
-/// A triangle stored for intersection: first vertex and the two edges from it.
+/// A triangle stored for intersecting rays from the origin (the camera centre): the normals
+/// of the three planes through the origin and one edge each, `na = b x c`, `nb = c x a`,
+/// `nc = a x b`, the plane normal `n = (b - a) x (c - a)` and `det = n . a`.
+///
+/// A ray `t d` hits the triangle when the three edge functions `d . na`, `d . nb`, `d . nc` are
+/// all `>= 0` or all `<= 0` (not all zero), at `t = det / (d . n)`; the edge functions divided
+/// by their sum are the barycentrics of `a, b, c`. Two triangles sharing an edge compute that
+/// edge's function from the same cross product with opposite sign (exactly, in floating point),
+/// so a ray through a shared edge hits at least one of them: the inside test is watertight, no
+/// cracks between neighbouring facets. The distance uses the plane normal from the short edges
+/// (not the sum of the long cross products, which cancels badly for small, distant triangles).
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct Tri {
-    pub v0: Vec3A,
-    pub e1: Vec3A,
-    pub e2: Vec3A,
+    pub na: Vec3A,
+    pub nb: Vec3A,
+    pub nc: Vec3A,
+    pub n: Vec3A,
+    pub det: f32,
 }
 
 impl Tri {
     pub fn new(a: Vec3A, b: Vec3A, c: Vec3A) -> Self {
-        Self { v0: a, e1: b - a, e2: c - a }
+        let n = (b - a).cross(c - a);
+        Self { na: b.cross(c), nb: c.cross(a), nc: a.cross(b), n, det: n.dot(a) }
     }
 
-    /// Whether the triangle has zero area (in f32): it can never be hit.
-    pub fn is_degenerate(&self) -> bool {
-        self.e1.cross(self.e2) == Vec3A::ZERO
-    }
-
-    /// The centroid.
-    pub fn centroid(&self) -> Vec3A {
-        self.v0 + (self.e1 + self.e2) * (1.0 / 3.0)
-    }
-
-    /// Moeller-Trumbore, edges and vertices inclusive (a ray through a shared edge hits both
-    /// triangles), two-sided. Returns `(t, u, v)` with the hit at `v0 + u e1 + v e2`, or `None`
-    /// when there is no hit with `tmin <= t <= tmax` (a ray parallel to the plane never hits).
+    /// `(t, [wa, wb, wc])` of the hit of the ray `t d`, `t` in `[tmin, tmax]`.
     #[inline(always)]
-    pub fn intersect_uv(
-        &self,
-        origin: Vec3A,
-        dir: Vec3A,
-        tmin: f32,
-        tmax: f32,
-    ) -> Option<(f32, f32, f32)> {
-        let p = dir.cross(self.e2);
-        let det = self.e1.dot(p);
-        if det == 0.0 {
+    pub fn intersect_w(&self, d: Vec3A, tmin: f32, tmax: f32) -> Option<(f32, [f32; 3])> {
+        let (wa, wb, wc) = (d.dot(self.na), d.dot(self.nb), d.dot(self.nc));
+        let pos = wa >= 0.0 && wb >= 0.0 && wc >= 0.0;
+        let neg = wa <= 0.0 && wb <= 0.0 && wc <= 0.0;
+        let den = d.dot(self.n);
+        if !(pos || neg) || den == 0.0 {
             return None;
         }
-        let inv = 1.0 / det;
-        let s = origin - self.v0;
-        let u = s.dot(p) * inv;
-        if !(0.0..=1.0).contains(&u) {
-            return None;
-        }
-        let q = s.cross(self.e1);
-        let v = dir.dot(q) * inv;
-        if v < 0.0 || u + v > 1.0 {
-            return None;
-        }
-        let t = self.e2.dot(q) * inv;
+        let t = self.det / den;
         if t >= tmin && t <= tmax {
-            Some((t, u, v))
+            let inv = 1.0 / (wa + wb + wc);
+            Some((t, [wa * inv, wb * inv, wc * inv]))
         } else {
             None
         }
     }
 
-    /// [`Tri::intersect_uv`] as obvhs's traversal wants it: `t`, or infinity for a miss.
+    /// Hit distance only (infinity for a miss), as obvhs's traversal wants it.
     #[inline(always)]
     pub fn intersect(&self, ray: &Ray) -> f32 {
-        match self.intersect_uv(ray.origin, ray.direction, ray.tmin, ray.tmax) {
-            Some((t, _, _)) => t,
-            None => f32::INFINITY,
+        let d = ray.direction;
+        let (wa, wb, wc) = (d.dot(self.na), d.dot(self.nb), d.dot(self.nc));
+        let pos = wa >= 0.0 && wb >= 0.0 && wc >= 0.0;
+        let neg = wa <= 0.0 && wb <= 0.0 && wc <= 0.0;
+        let den = d.dot(self.n);
+        if (pos || neg) && den != 0.0 {
+            let t = self.det / den;
+            if t >= ray.tmin && t <= ray.tmax {
+                return t;
+            }
+        }
+        f32::INFINITY
+    }
+}
+
+/// Corner positions of a triangle (BVH slot order), for boxes, centroids and degeneracy.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct Corners(pub [Vec3A; 3]);
+
+impl Corners {
+    /// Whether the triangle has zero area (in f32): it is never visible.
+    pub fn is_degenerate(&self) -> bool {
+        let [a, b, c] = self.0;
+        (b - a).cross(c - a) == Vec3A::ZERO
+    }
+
+    /// The centroid.
+    pub fn centroid(&self) -> Vec3A {
+        let [a, b, c] = self.0;
+        (a + b + c) * (1.0 / 3.0)
+    }
+}
+
+/// Quality preset of a BVH build (obvhs's `BvhBuildParams` presets, PLOC based): slower builds
+/// give trees that trace faster.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BuildQuality {
+    /// obvhs `very_fast_build` (PLOC search distance 1, little reinsertion).
+    VeryFast,
+    /// obvhs `fast_build`.
+    #[default]
+    Fast,
+    /// obvhs `medium_build`.
+    Medium,
+    /// obvhs `slow_build` (with spatial pre-splits disabled, so primitives stay unique).
+    Slow,
+}
+
+impl BuildQuality {
+    fn params(self) -> BvhBuildParams {
+        match self {
+            BuildQuality::VeryFast => BvhBuildParams::very_fast_build(),
+            BuildQuality::Fast => BvhBuildParams::fast_build(),
+            BuildQuality::Medium => BvhBuildParams::medium_build(),
+            BuildQuality::Slow => {
+                BvhBuildParams { pre_split: false, ..BvhBuildParams::slow_build() }
+            }
         }
     }
 }
@@ -111,12 +152,15 @@ impl Default for UpdatePolicy {
 #[derive(Clone)]
 pub struct MeshBvh {
     pub(crate) bvh: Option<Bvh2>,
-    /// Triangles in BVH slot order.
+    /// Triangles in BVH slot order (intersection data).
     pub(crate) tris: Vec<Tri>,
+    /// Their corners, same order.
+    pub(crate) corners: Vec<Corners>,
     /// BVH slot -> face index.
     pub(crate) slot_face: Vec<u32>,
     pub(crate) faces: Vec<[u32; 3]>,
     pub(crate) num_vertices: usize,
+    quality: BuildQuality,
     built_cost: f32,
     rebuilds: usize,
     refits: usize,
@@ -161,14 +205,25 @@ impl MeshBvh {
     /// OpenCV axes). Errors on out-of-range face indices and non-finite vertices. An empty mesh
     /// (no faces) is valid: every ray misses.
     pub fn build(vertices: &[[f32; 3]], faces: &[[u32; 3]]) -> Result<Self> {
+        Self::build_with(vertices, faces, BuildQuality::default())
+    }
+
+    /// [`MeshBvh::build`] with a chosen build quality (used by this build and later rebuilds).
+    pub fn build_with(
+        vertices: &[[f32; 3]],
+        faces: &[[u32; 3]],
+        quality: BuildQuality,
+    ) -> Result<Self> {
         check_faces(faces, vertices.len())?;
         check_vertices(vertices)?;
         let mut m = MeshBvh {
             bvh: None,
             tris: Vec::new(),
+            corners: Vec::new(),
             slot_face: Vec::new(),
             faces: faces.to_vec(),
             num_vertices: vertices.len(),
+            quality,
             built_cost: 0.0,
             rebuilds: 0,
             refits: 0,
@@ -197,6 +252,7 @@ impl MeshBvh {
         if self.faces.is_empty() {
             self.bvh = None;
             self.tris.clear();
+            self.corners.clear();
             self.slot_face.clear();
             return;
         }
@@ -209,18 +265,16 @@ impl MeshBvh {
                 v2: v3(vertices[f[2] as usize]),
             })
             .collect();
-        let bvh = build_bvh2_from_tris(
-            &tris,
-            BvhBuildParams::very_fast_build(),
-            &mut Duration::default(),
-        );
+        let bvh = build_bvh2_from_tris(&tris, self.quality.params(), &mut Duration::default());
         self.slot_face.clear();
         self.slot_face.extend_from_slice(&bvh.primitive_indices);
-        self.tris.clear();
-        self.tris.extend(self.slot_face.iter().map(|&i| {
+        self.corners.clear();
+        self.corners.extend(self.slot_face.iter().map(|&i| {
             let t = &tris[i as usize];
-            Tri::new(t.v0, t.v1, t.v2)
+            Corners([t.v0, t.v1, t.v2])
         }));
+        self.tris.clear();
+        self.tris.extend(self.corners.iter().map(|c| Tri::new(c.0[0], c.0[1], c.0[2])));
         self.bvh = Some(bvh);
         self.built_cost = self.cost();
     }
@@ -269,23 +323,27 @@ impl MeshBvh {
     fn refit_unchecked(&mut self, vertices: &[[f32; 3]]) {
         let Some(bvh) = &mut self.bvh else { return };
         self.refits += 1;
-        for (t, &fi) in self.tris.iter_mut().zip(&self.slot_face) {
+        for ((t, c), &fi) in self.tris.iter_mut().zip(self.corners.iter_mut()).zip(&self.slot_face)
+        {
             let f = self.faces[fi as usize];
-            *t = Tri::new(
+            let (a, b, cc) = (
                 v3(vertices[f[0] as usize]),
                 v3(vertices[f[1] as usize]),
                 v3(vertices[f[2] as usize]),
             );
+            *c = Corners([a, b, cc]);
+            *t = Tri::new(a, b, cc);
         }
         for node in bvh.nodes.iter_mut() {
             if node.is_leaf() {
                 let (a, n) = (node.first_index as usize, node.prim_count as usize);
                 let mut lo = Vec3A::splat(f32::INFINITY);
                 let mut hi = Vec3A::splat(f32::NEG_INFINITY);
-                for t in &self.tris[a..a + n] {
-                    let (p1, p2) = (t.v0 + t.e1, t.v0 + t.e2);
-                    lo = lo.min(t.v0).min(p1).min(p2);
-                    hi = hi.max(t.v0).max(p1).max(p2);
+                for c in &self.corners[a..a + n] {
+                    for p in c.0 {
+                        lo = lo.min(p);
+                        hi = hi.max(p);
+                    }
                 }
                 node.set_aabb(obvhs::aabb::Aabb::new(lo, hi));
             }
@@ -293,47 +351,54 @@ impl MeshBvh {
         bvh.refit_all();
     }
 
-    /// The closest hit of the ray `origin + t dir`, `t` in `[tmin, tmax]`: `(face, t, (u, v))`
-    /// with the hit at `v0 + u (v1 - v0) + v (v2 - v0)` of the face's vertices in face order.
-    pub fn closest_hit(
-        &self,
-        origin: [f32; 3],
-        dir: [f32; 3],
-        tmin: f32,
-        tmax: f32,
-    ) -> Option<(u32, f32, [f32; 2])> {
-        self.closest_hit_v(v3(origin), v3(dir), tmin, tmax)
+    /// The closest hit of the ray `t dir` from the camera centre (the origin), `t` in
+    /// `[tmin, tmax]`: `(face, t, [w0, w1, w2])` with the hit at `w0 v0 + w1 v1 + w2 v2` of the
+    /// face's vertices in face order. With `dir.z = 1`, `t` is the depth.
+    pub fn closest_hit(&self, dir: [f32; 3], tmin: f32, tmax: f32) -> Option<(u32, f32, [f32; 3])> {
+        self.closest_hit_v(v3(dir), tmin, tmax)
     }
 
     #[inline]
     pub(crate) fn closest_hit_v(
         &self,
-        o: Vec3A,
         d: Vec3A,
         tmin: f32,
         tmax: f32,
-    ) -> Option<(u32, f32, [f32; 2])> {
+    ) -> Option<(u32, f32, [f32; 3])> {
         let bvh = self.bvh.as_ref()?;
-        let ray = Ray::new(o, d, tmin, tmax);
+        let ray = Ray::new(Vec3A::ZERO, d, tmin, tmax);
         let mut hit = RayHit::none();
         if bvh.ray_traverse(ray, &mut hit, |r, id| self.tris[id].intersect(r)) {
             let slot = hit.primitive_id as usize;
-            let (t, u, v) = self.tris[slot].intersect_uv(o, d, tmin, tmax)?;
-            Some((self.slot_face[slot], t, [u, v]))
+            let (t, w) = self.tris[slot].intersect_w(d, tmin, tmax)?;
+            Some((self.slot_face[slot], t, w))
         } else {
             None
         }
     }
 
-    /// Whether nothing is hit on the segment `origin + t dir`, `t` in `[tmin, tmax]` (occlusion
-    /// query with early exit).
-    pub fn segment_is_free(&self, origin: [f32; 3], dir: [f32; 3], tmin: f32, tmax: f32) -> bool {
-        self.segment_is_free_v(v3(origin), v3(dir), tmin, tmax)
+    /// Whether nothing is hit on the segment `t dir` from the camera centre, `t` in
+    /// `[tmin, tmax]` (occlusion query with early exit).
+    pub fn segment_is_free(&self, dir: [f32; 3], tmin: f32, tmax: f32) -> bool {
+        self.occluder_v(v3(dir), tmin, tmax).is_none()
     }
 
+    /// The BVH slot of some triangle hit on the segment (early exit), if any.
     #[inline]
-    pub(crate) fn segment_is_free_v(&self, o: Vec3A, d: Vec3A, tmin: f32, tmax: f32) -> bool {
-        let Some(bvh) = &self.bvh else { return true };
-        bvh.ray_traverse_miss(Ray::new(o, d, tmin, tmax), |r, id| self.tris[id].intersect(r))
+    pub(crate) fn occluder_v(&self, d: Vec3A, tmin: f32, tmax: f32) -> Option<u32> {
+        let bvh = self.bvh.as_ref()?;
+        let mut found = None;
+        let free = bvh.ray_traverse_miss(Ray::new(Vec3A::ZERO, d, tmin, tmax), |r, id| {
+            let t = self.tris[id].intersect(r);
+            if t < r.tmax {
+                found = Some(id as u32);
+            }
+            t
+        });
+        if free {
+            None
+        } else {
+            found
+        }
     }
 }

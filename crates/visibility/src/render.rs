@@ -159,11 +159,11 @@ impl MeshBvh {
         rows.enumerate().for_each(|(j, ((face, depth), bary))| {
             for i in 0..w {
                 let d = intrinsics.pixel_dir(i as f32, j as f32);
-                match self.closest_hit_v(Vec3A::ZERO, Vec3A::from_array(d), 0.0, f32::INFINITY) {
-                    Some((f, t, [u, v])) => {
+                match self.closest_hit_v(Vec3A::from_array(d), 0.0, f32::INFINITY) {
+                    Some((f, t, w)) => {
                         face[i] = f;
                         depth[i] = t;
-                        bary[i] = [1.0 - u - v, u, v];
+                        bary[i] = w;
                     }
                     None => {
                         face[i] = NO_FACE;

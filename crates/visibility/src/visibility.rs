@@ -32,9 +32,10 @@ impl MeshBvh {
     /// ("the closest hit of the ray through the centroid is the facet itself") made robust:
     /// - *adjacent-facet ties*: a neighbour that shares an edge or vertex with `f` can only meet
     ///   the segment at its end `c` (t = 1) or, when the ray grazes the shared edge, within
-    ///   `eps` of it; both are excluded, so `f` is not hidden by its own neighbourhood. The hit
-    ///   test is edge-inclusive, so rays through shared edges of *other* facets never slip
-    ///   through a crack.
+    ///   `eps` of it; both are excluded, so `f` is not hidden by its own neighbourhood. The
+    ///   ray/triangle test is watertight for rays from the camera (edge functions shared exactly
+    ///   by neighbouring facets), so a ray through a shared edge of *other* facets never slips
+    ///   through a crack between them.
     /// - *grazing facets* (camera in or near the facet's plane): the strict rule may or may not
     ///   hit `f` itself (determinant near 0); this rule does not need to hit `f`, so an
     ///   edge-on facet is visible when its centroid is unoccluded.
@@ -51,8 +52,9 @@ impl MeshBvh {
         let mut by_slot = vec![false; self.tris.len()];
         by_slot.par_chunks_mut(RAYS_PER_TASK).enumerate().for_each(|(k, chunk)| {
             let base = k * RAYS_PER_TASK;
+            let mut last = u32::MAX;
             for (j, o) in chunk.iter_mut().enumerate() {
-                *o = self.slot_visible(base + j, tmax);
+                *o = self.slot_visible(base + j, tmax, &mut last);
             }
         });
         for (slot, &v) in by_slot.iter().enumerate() {
@@ -67,8 +69,9 @@ impl MeshBvh {
         self.check_out(out.len())?;
         check_eps(eps)?;
         let tmax = 1.0 - eps;
+        let mut last = u32::MAX;
         for slot in 0..self.tris.len() {
-            out[self.slot_face[slot] as usize] = self.slot_visible(slot, tmax);
+            out[self.slot_face[slot] as usize] = self.slot_visible(slot, tmax, &mut last);
         }
         Ok(())
     }
@@ -84,14 +87,29 @@ impl MeshBvh {
         Ok(())
     }
 
+    /// One facet's occlusion ray. `last` caches the BVH slot of the previous occluder: rays run
+    /// in BVH order, so neighbouring facets are usually hidden by the same triangle, and
+    /// testing it first often answers without a traversal. The answer is the same either way
+    /// (any hit on the segment hides the facet).
     #[inline]
-    fn slot_visible(&self, slot: usize, tmax: f32) -> bool {
-        let t = &self.tris[slot];
-        let c = t.centroid();
-        if t.is_degenerate() || c == Vec3A::ZERO {
+    fn slot_visible(&self, slot: usize, tmax: f32, last: &mut u32) -> bool {
+        let corners = &self.corners[slot];
+        let c = corners.centroid();
+        if corners.is_degenerate() || c == Vec3A::ZERO {
             return false;
         }
-        self.segment_is_free_v(Vec3A::ZERO, c, 0.0, tmax)
+        if let Some(occ) = self.tris.get(*last as usize) {
+            if occ.intersect_w(c, 0.0, tmax).is_some() {
+                return false;
+            }
+        }
+        match self.occluder_v(c, 0.0, tmax) {
+            Some(o) => {
+                *last = o;
+                false
+            }
+            None => true,
+        }
     }
 
     /// The paper's strict form, for comparison with other ray casters: per facet, the closest
@@ -110,10 +128,9 @@ impl MeshBvh {
         let mut by_slot = vec![(crate::NO_FACE, f32::INFINITY); n];
         by_slot.par_chunks_mut(RAYS_PER_TASK).enumerate().for_each(|(k, chunk)| {
             for (j, o) in chunk.iter_mut().enumerate() {
-                let c = self.tris[k * RAYS_PER_TASK + j].centroid();
+                let c = self.corners[k * RAYS_PER_TASK + j].centroid();
                 if c != Vec3A::ZERO {
-                    if let Some((f, t, _)) = self.closest_hit_v(Vec3A::ZERO, c, 0.0, f32::INFINITY)
-                    {
+                    if let Some((f, t, _)) = self.closest_hit_v(c, 0.0, f32::INFINITY) {
                         *o = (f, t);
                     }
                 }
@@ -130,7 +147,7 @@ impl MeshBvh {
     /// The facet centroids (camera frame) in face order.
     pub fn centroids(&self) -> Vec<[f32; 3]> {
         let mut c = vec![[0.0; 3]; self.faces.len()];
-        for (t, &f) in self.tris.iter().zip(&self.slot_face) {
+        for (t, &f) in self.corners.iter().zip(&self.slot_face) {
             c[f as usize] = t.centroid().to_array();
         }
         c
