@@ -58,8 +58,10 @@ impl ModelData {
     /// 2. **Mesh.** Marching tetrahedra on a 1 cm grid give a watertight, consistently
     ///    oriented surface; shortest-edge collapses (link condition, no folds; finer on hands,
     ///    face and feet) reduce it to exactly 6890 vertices and 13776 faces (genus 0:
-    ///    F = 2V - 4); edge flips even out the valences and tangential relaxation with
-    ///    re-projection onto the implicit surface evens out the triangles.
+    ///    F = 2V - 4); edge flips even out the valences, tangential relaxation with
+    ///    re-projection onto the implicit surface evens out the triangles, and the few slivers
+    ///    left are collapsed and the vertex count restored by splitting the longest edges (every
+    ///    triangle has quality above 0.1 and every edge is longer than 1 mm).
     /// 3. **Landmarks.** The vertices nearest the nose tip, eyes, ears, toes, heels and finger
     ///    tips are renumbered to smplx's extra-keypoint ids (nose 332, eyes 6260/2800, ears
     ///    4071/583, left big toe/small toe/heel 3216/3226/3387, right 6617/6624/6787, left

@@ -159,8 +159,11 @@ fn sample_grid(sdf: &BodySdf, origin: V3, n: [usize; 3], h: f64) -> Vec<f64> {
     use rayon::prelude::*;
     const B: usize = 4;
     let nb = [(n[0] - 1) / B + 1, (n[1] - 1) / B + 1, (n[2] - 1) / B + 1];
-    let far = 1.8 * (B as f64 * 0.5 * 3f64.sqrt() * h) + h;
-    let half = 0.5 * B as f64 * h;
+    // A block owns points 0..B-1 along each axis: centre at (B-1)/2 steps, half-diagonal
+    // (B-1)/2 * sqrt(3) steps, plus the longest tetrahedron edge (sqrt(3) steps) so that no
+    // surface-crossing edge touches a far point; 1.3 is a safety factor on the field's slope.
+    let half = 0.5 * (B - 1) as f64 * h;
+    let far = 1.3 * (half + h) * 3f64.sqrt();
     let slabs: Vec<Vec<(usize, f64)>> = (0..nb[2])
         .into_par_iter()
         .map(|bk| {
