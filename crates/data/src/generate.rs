@@ -634,18 +634,21 @@ impl Generator {
         threads: usize,
     ) -> Result<DatasetIndex> {
         std::fs::create_dir_all(out).map_err(|e| DataError::io(out, "creating folder", e))?;
-        let mut sheet_frames: Vec<(usize, Sequence)> = Vec::new();
-        let results = self.generate_parallel(seed, count, threads, |i, seq| {
+        // The first sequences are kept for the contact sheet as they pass by.
+        let keep = std::sync::Mutex::new(Vec::<(usize, Sequence)>::new());
+        self.generate_parallel(seed, count, threads, |i, seq| {
             let dir = out.join(&seq.truth.meta.name);
             write_sequence(&dir, seq)?;
+            if i < SHEET_ROWS {
+                if let Ok(mut k) = keep.lock() {
+                    k.push((i, seq.clone()));
+                }
+            }
             Ok(i)
         })?;
-        let _ = results;
-        // Contact sheet: the first few sequences (regenerated cheaply for the sheet only).
-        for i in 0..count.min(4) {
-            sheet_frames.push((i, self.sequence(seed, i)?));
-        }
-        let seqs: Vec<&Sequence> = sheet_frames.iter().map(|(_, s)| s).collect();
+        let mut kept = keep.into_inner().unwrap_or_default();
+        kept.sort_by_key(|(i, _)| *i);
+        let seqs: Vec<&Sequence> = kept.iter().map(|(_, s)| s).collect();
         let sheet = contact_sheet(&seqs, 6);
         format::write_png(&sheet, &out.join("contact_sheet.png"), "contact sheet")?;
         let index = DatasetIndex {
@@ -655,6 +658,46 @@ impl Generator {
         };
         format::write_index(out, &index)?;
         Ok(index)
+    }
+
+    /// Generates sequences `0..count` on `threads` background workers and sends them, in
+    /// completion order, over a bounded channel of `capacity` (so generation runs ahead of the
+    /// consumer by at most that many sequences). The channel closes after the last sequence or
+    /// the first error; dropping the receiver stops the workers.
+    pub fn stream(
+        self: std::sync::Arc<Self>,
+        seed: u64,
+        count: usize,
+        threads: usize,
+        capacity: usize,
+    ) -> crossbeam::channel::Receiver<Result<(usize, Sequence)>> {
+        let (tx, rx) = crossbeam::channel::bounded(capacity.max(1));
+        let next = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        for _ in 0..threads.max(1) {
+            let (tx, next, gen) = (tx.clone(), next.clone(), self.clone());
+            std::thread::spawn(move || {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build();
+                let mut ws = Workspace::new();
+                let mut scratch = Scratch::default();
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if i >= count {
+                        break;
+                    }
+                    let mut run = || gen.sequence_with(seed, i, &mut ws, &mut scratch);
+                    let r = match &pool {
+                        Ok(p) => p.install(&mut run),
+                        Err(_) => run(),
+                    };
+                    let failed = r.is_err();
+                    if tx.send(r.map(|s| (i, s))).is_err() || failed {
+                        next.store(count, std::sync::atomic::Ordering::Relaxed);
+                        break;
+                    }
+                }
+            });
+        }
+        rx
     }
 
     /// Runs `sink` on every generated sequence `0..count`, generating on `threads` crossbeam
@@ -733,6 +776,9 @@ fn on_off(b: bool) -> &'static str {
         "off"
     }
 }
+
+/// Sequences (rows) shown on a dataset's contact sheet.
+const SHEET_ROWS: usize = 4;
 
 /// Reusable per-worker buffers.
 #[derive(Default)]
@@ -1269,6 +1315,24 @@ mod tests {
         let t = format::read_truth_json(&dir.join("seq_00001")).unwrap();
         assert_eq!(t.frames, g.sequence(2, 1).unwrap().truth.frames);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn streamed_sequences_match_serial_ones() {
+        let cfg = GeneratorConfig {
+            mode: FrameMode::CropOnly,
+            crop_size: 32,
+            num_frames: 2,
+            ..small_cfg()
+        };
+        let g = std::sync::Arc::new(generator(cfg));
+        let rx = g.clone().stream(4, 3, 2, 1);
+        let mut got: Vec<(usize, Sequence)> = rx.iter().map(|r| r.unwrap()).collect();
+        got.sort_by_key(|(i, _)| *i);
+        assert_eq!(got.iter().map(|(i, _)| *i).collect::<Vec<_>>(), vec![0, 1, 2]);
+        for (i, s) in &got {
+            assert_eq!(s.truth.frames, g.sequence(4, *i).unwrap().truth.frames);
+        }
     }
 
     #[test]
