@@ -1318,6 +1318,40 @@ mod tests {
     }
 
     #[test]
+    fn image_folder_backgrounds_are_used_and_missing_folders_reported() {
+        let dir = std::env::temp_dir().join(format!("mocap-bg-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let missing = GeneratorConfig {
+            background: Background::ImageFolder(dir.join("none")),
+            ..small_cfg()
+        };
+        let m = Generator::new(BodyModel::builtin(), missing).unwrap_err().to_string();
+        assert!(m.contains("none") && m.contains("background"), "{m}");
+        let empty =
+            GeneratorConfig { background: Background::ImageFolder(dir.clone()), ..small_cfg() };
+        assert!(Generator::new(BodyModel::builtin(), empty)
+            .unwrap_err()
+            .to_string()
+            .contains("background images"));
+        RgbImage::from_pixel(64, 48, Rgb([10, 200, 30])).save(dir.join("green.png")).unwrap();
+        let cfg = GeneratorConfig {
+            background: Background::ImageFolder(dir.clone()),
+            num_frames: 2,
+            ..small_cfg()
+        };
+        let s = generator(cfg).sequence(1, 0).unwrap();
+        let rgb = s.frames[0].rgb.as_ref().unwrap();
+        let mask = &s.truth_masks[0];
+        let (x, y) = (0..160 * 120)
+            .map(|i| (i % 160, i / 160))
+            .find(|&(x, y)| !mask.is_foreground(x, y))
+            .unwrap();
+        assert_eq!(rgb.get_pixel(x as u32, y as u32).0, [10, 200, 30]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn streamed_sequences_match_serial_ones() {
         let cfg = GeneratorConfig {
             mode: FrameMode::CropOnly,
