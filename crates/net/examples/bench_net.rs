@@ -62,7 +62,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let nraw = net.num_raw_outputs();
     let raw_targets: Vec<f32> = (0..batch * nraw).map(|_| 1.7 * rnd()).collect();
     let mut times = Vec::new();
-    for s in 0..=steps {
+    // INFER_ONLY=1: skip the training steps (for profiling inference).
+    let train_steps =
+        if std::env::var("INFER_ONLY").is_ok_and(|v| v == "1") { 0 } else { steps + 1 };
+    for s in 0..train_steps {
         let t0 = Instant::now();
         let loss = if raw_mse {
             let fwd = net.forward_train(&images, mocap_net::BnMode::BatchStats)?;
@@ -83,12 +86,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             times.push(dt);
         }
     }
-    let med = median(&mut times);
-    println!(
-        "TRAIN batch {batch}: median step {med:.3}s (min {:.3}s)  {:.2} img/s",
-        times[0],
-        batch as f64 / med
-    );
+    if !times.is_empty() {
+        let med = median(&mut times);
+        println!(
+            "TRAIN batch {batch}: median step {med:.3}s (min {:.3}s)  {:.2} img/s",
+            times[0],
+            batch as f64 / med
+        );
+    }
     let x1 = &images[..n];
     let mut it = Vec::new();
     for _ in 0..(2 * steps).max(5) {
