@@ -363,8 +363,9 @@ impl FlowNoise {
         }
         if self.noise > 0.0 {
             for v in f.iter_mut() {
-                v[0] += self.noise * rng.normal();
-                v[1] += self.noise * rng.normal();
+                let n = rng.normal_pair();
+                v[0] += self.noise * n[0];
+                v[1] += self.noise * n[1];
             }
         }
         // Poisson-like count: floor of the expectation plus a Bernoulli for the remainder.
@@ -375,8 +376,13 @@ impl FlowNoise {
             let r = rng.range(self.outlier_radius).max(0.5);
             let m = self.outlier_magnitude;
             let v = [rng.uniform(-m, m), rng.uniform(-m, m)];
-            for y in 0..h {
-                for x in 0..w {
+            // Only the disc's bounding box (clamped to the image) can change.
+            let (x0, x1) =
+                ((c[0] - r).floor().max(0.0) as usize, ((c[0] + r).ceil() as usize).min(w));
+            let (y0, y1) =
+                ((c[1] - r).floor().max(0.0) as usize, ((c[1] + r).ceil() as usize).min(h));
+            for y in y0..y1 {
+                for x in x0..x1 {
                     let (dx, dy) = (x as f32 - c[0], y as f32 - c[1]);
                     if dx * dx + dy * dy <= r * r {
                         f[y * w + x] = v;
@@ -546,5 +552,17 @@ mod tests {
             .sum::<f32>()
             / (w * h) as f32;
         assert!((err.sqrt() - 0.5).abs() < 0.15, "{err}");
+        // Outlier patches: three discs of radius 3 (at most 29 pixels each), constant inside.
+        let zeros = FlowField::zeros(40, 30).unwrap();
+        let noise = FlowNoise {
+            outlier_patches: 3.0,
+            outlier_radius: (3.0, 3.0),
+            outlier_magnitude: 5.0,
+            ..FlowNoise::off()
+        };
+        let out = noise.apply(&mut Rng::new(8), &zeros);
+        let moved = out.as_slice().iter().filter(|v| v[0] != 0.0 || v[1] != 0.0).count();
+        assert!(moved > 10 && moved <= 3 * 29, "{moved} outlier pixels");
+        assert!(out.as_slice().iter().all(|v| v[0].abs() <= 5.0 && v[1].abs() <= 5.0));
     }
 }

@@ -100,6 +100,16 @@ impl Rng {
         (libm::sqrt(-2.0 * libm::log(u1)) * libm::cos(2.0 * std::f64::consts::PI * u2)) as f32
     }
 
+    /// Two independent standard normal samples from one Box-Muller draw (half the
+    /// transcendental calls of two [`Rng::normal`] calls; used for 2D noise).
+    pub fn normal_pair(&mut self) -> [f32; 2] {
+        let u1 = 1.0 - self.next_f64();
+        let u2 = self.next_f64();
+        let r = libm::sqrt(-2.0 * libm::log(u1));
+        let a = 2.0 * std::f64::consts::PI * u2;
+        [(r * libm::cos(a)) as f32, (r * libm::sin(a)) as f32]
+    }
+
     /// Normal sample with the given mean and standard deviation.
     pub fn gauss(&mut self, mean: f32, std: f32) -> f32 {
         mean + std * self.normal()
@@ -137,6 +147,10 @@ mod tests {
         let var = xs.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n as f64;
         assert!(mean.abs() < 0.03, "mean {mean}");
         assert!((var - 1.0).abs() < 0.05, "var {var}");
+        let pairs: Vec<[f32; 2]> = (0..n / 2).map(|_| r.normal_pair()).collect();
+        let cov = pairs.iter().map(|p| (p[0] * p[1]) as f64).sum::<f64>() / (n / 2) as f64;
+        let var1 = pairs.iter().map(|p| (p[1] * p[1]) as f64).sum::<f64>() / (n / 2) as f64;
+        assert!(cov.abs() < 0.04 && (var1 - 1.0).abs() < 0.06, "cov {cov} var {var1}");
         let us: Vec<f32> = (0..n).map(|_| r.uniform(2.0, 4.0)).collect();
         assert!(us.iter().all(|&u| (2.0..4.0).contains(&u)));
         let m = us.iter().sum::<f32>() / n as f32;
