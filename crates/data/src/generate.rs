@@ -104,7 +104,7 @@ pub enum Preset {
 
 impl Preset {
     /// Seed stream of the split, so that train and test sequences never share a seed.
-    pub fn stream(self) -> u64 {
+    pub fn seed_stream(self) -> u64 {
         match self {
             Preset::SurrealTrain => 0x5452_4149_4e00,
             Preset::SurrealTest => 0x5445_5354_0000,
@@ -298,8 +298,9 @@ impl Generator {
 
     /// Seed of sequence `index` of a dataset made with `seed`.
     pub fn sequence_seed(&self, seed: u64, index: usize) -> u64 {
-        let mut r = Rng::new(seed ^ Preset::parse(&self.cfg.name).map(|p| p.stream()).unwrap_or(0))
-            .fork(index as u64);
+        let mut r =
+            Rng::new(seed ^ Preset::parse(&self.cfg.name).map(|p| p.seed_stream()).unwrap_or(0))
+                .fork(index as u64);
         r.next_u64()
     }
 
