@@ -8,7 +8,7 @@
 //! [`CB`] columns, each block `k x CB` contiguous, so the kernels stream it sequentially. The
 //! batch-side operands (`v_posed` and its gradient) are tile-major (`[tile][sample][column]`,
 //! each tile row padded to a multiple of [`CB`]) so every task owns one contiguous block.
-//! Register-blocked kernels (4 samples x 64 columns in the forward product, 4 samples x 4 rows
+//! Register-blocked kernels (6 samples x 64 columns in the forward product, 4 samples x 6 rows
 //! in the gradient product) are compiled for AVX-512 or AVX2+FMA when the CPU has them
 //! (runtime detection: the binary stays portable).
 
@@ -22,10 +22,12 @@ pub(crate) const TILE: usize = 3 * CHUNK;
 pub(crate) const CB: usize = 64;
 /// Samples per register block.
 const SB: usize = 4;
+/// Samples per register block of the AVX-512 forward kernel (6 x 4 accumulators).
+const SBF: usize = 6;
 /// Lanes per accumulator of the gradient kernel.
 const LANES: usize = 16;
 /// Blend rows per register block of the gradient kernel.
-const PB: usize = 4;
+const PB: usize = 6;
 
 /// Real width of tile `t` of `n` columns.
 pub(crate) fn tile_width(n: usize, t: usize) -> usize {
@@ -186,9 +188,9 @@ fn forward_tile_avx512(
 ) {
     for (cb, mb) in mt.chunks_exact(k * CB).enumerate() {
         let mut s = 0;
-        while s + SB <= batch {
-            avx512::fwd_block::<SB>(k, x, mb, wp, block, s, cb * CB);
-            s += SB;
+        while s + SBF <= batch {
+            avx512::fwd_block::<SBF>(k, x, mb, wp, block, s, cb * CB);
+            s += SBF;
         }
         while s < batch {
             avx512::fwd_block::<1>(k, x, mb, wp, block, s, cb * CB);
@@ -478,7 +480,7 @@ mod tests {
         let m: Vec<f32> = (0..k * n).map(|i| ((i * 7919) % 101) as f32 / 50.0 - 1.0).collect();
         let packed = pack(k, n, &m);
         let template: Vec<f32> = (0..n).map(|i| i as f32 * 1e-3).collect();
-        for batch in [1, 3, 6] {
+        for batch in [1, 3, 6, 7, 13] {
             let x: Vec<f32> = (0..batch * k).map(|i| ((i * 31) % 17) as f32 / 8.0 - 1.0).collect();
             let mut dst = vec![0.0; batch * padded(n)];
             forward(batch, k, n, &x, &packed, &template, &mut dst);
@@ -521,6 +523,53 @@ mod tests {
                     }
                     let got = f64::from(out[b * k + p]);
                     assert!((got - want).abs() < 1e-3, "b {b} row {p}: {got} vs {want}");
+                }
+            }
+        }
+    }
+
+    /// The portable and AVX2 kernels (never dispatched on an AVX-512 machine) agree with the
+    /// dispatched ones.
+    #[test]
+    fn every_kernel_variant_agrees() {
+        let (k, n) = (17, TILE + 200);
+        let m: Vec<f32> = (0..k * n).map(|i| ((i * 7919) % 103) as f32 / 50.0 - 1.0).collect();
+        let packed = pack(k, n, &m);
+        for batch in [1, 5, 9] {
+            let x: Vec<f32> = (0..batch * k).map(|i| ((i * 31) % 19) as f32 / 9.0 - 1.0).collect();
+            for t in 0..tiles(n) {
+                let wp = tile_padded(n, t);
+                let mt = &packed[k * t * TILE..k * (t * TILE + wp)];
+                let init: Vec<f32> = (0..batch * wp).map(|i| (i % 5) as f32).collect();
+                let mut want = init.clone();
+                forward_tile(batch, k, &x, mt, wp, &mut want);
+                let mut got = init.clone();
+                forward_tile_generic::<false>(batch, k, &x, mt, wp, &mut got);
+                let close =
+                    |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(p, q)| (p - q).abs() < 1e-4);
+                assert!(close(&got, &want), "generic forward, batch {batch} tile {t}");
+                let mut want_g = vec![0.0; batch * k];
+                backward_tile_kernel(batch, k, &init, mt, wp, &mut want_g);
+                let mut got_g = vec![0.0; batch * k];
+                backward_tile_generic::<false>(batch, k, &init, mt, wp, &mut got_g);
+                let rel = |a: &[f32], b: &[f32]| {
+                    a.iter()
+                        .zip(b)
+                        .all(|(p, q)| (p - q).abs() <= 1e-5 * (1.0 + q.abs()) * wp as f32)
+                };
+                assert!(rel(&got_g, &want_g), "generic backward, batch {batch} tile {t}");
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    let mut got = init.clone();
+                    // SAFETY: AVX2 and FMA detected just above.
+                    unsafe { forward_tile_avx2(batch, k, &x, mt, wp, &mut got) };
+                    assert!(close(&got, &want), "avx2 forward, batch {batch} tile {t}");
+                    let mut got_g = vec![0.0; batch * k];
+                    // SAFETY: as above.
+                    unsafe { backward_tile_avx2(batch, k, &init, mt, wp, &mut got_g) };
+                    assert!(rel(&got_g, &want_g), "avx2 backward, batch {batch} tile {t}");
                 }
             }
         }
