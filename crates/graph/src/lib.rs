@@ -1,5 +1,11 @@
-//! Pipelines: the RON schema, its validation, and (to come) the node implementations, the
-//! runner and the `graph-run` binary.
+//! Pipelines: the RON schema, its validation, the node implementations, the runner and the
+//! `graph-run` binary.
+//!
+//! [`run_pipeline`] executes a validated [`Pipeline`]: the source produces sequences on its own
+//! thread ([`sources`]), the nodes run forward in topological order and their vector-Jacobian
+//! products in reverse ([`nodes`]), and the schedule (Train, Adapt, Optimize, Evaluate) says
+//! what is optimised. A [`suite`] runs several pipelines into sibling folders and writes one
+//! report (the demo is a suite). Metrics and their frame of comparison are in [`metrics`].
 //!
 //! A pipeline file names typed nodes with their settings, where each node's inputs come from,
 //! and a schedule. [`Pipeline::parse`] / [`Pipeline::load`] check the whole graph before anything
@@ -15,14 +21,17 @@
 //!         "data": (kind: SyntheticSequences(preset: SurrealTest, sequences: 2, frames: 8)),
 //!         "truth": (kind: GroundTruth(), inputs: { "gt": "data.gt" }),
 //!         "body": (kind: Smpl(), inputs: { "params": "truth.params" }),
+//!         "cam": (kind: Camera(), inputs: {
+//!             "params": "truth.params", "vertices": "body.vertices", "joints": "body.joints",
+//!         }),
 //!         "metrics": (kind: Metrics(), inputs: {
-//!             "vertices": "body.vertices", "joints": "body.joints", "gt": "data.gt",
+//!             "vertices": "cam.vertices_cam", "joints": "cam.joints_cam", "gt": "data.gt",
 //!         }),
 //!     },
 //!     schedule: Evaluate,
 //! )"#;
 //! let pipeline = Pipeline::parse(text, "eval.ron")?;
-//! assert_eq!(pipeline.order, ["data", "truth", "body", "metrics"]);
+//! assert_eq!(pipeline.order, ["data", "truth", "body", "cam", "metrics"]);
 //!
 //! let typo = text.replace("\"body.joints\"", "\"body.jionts\"");
 //! let err = Pipeline::parse(&typo, "eval.ron").unwrap_err();
@@ -32,12 +41,22 @@
 //! ```
 
 mod error;
+pub mod metrics;
+pub mod nodes;
 mod ports;
+pub mod run;
+pub mod sample;
 pub mod schema;
 mod source;
+pub mod sources;
+pub mod suite;
 mod validate;
+pub mod writers;
 
 pub use error::{Location, PipelineError};
 pub use ports::{Port, PortType, Signature};
 pub use schema::{NodeKind, NodeSpec, PipelineSpec, Schedule};
+pub use metrics::MethodMetrics;
+pub use run::{run_pipeline, RunOptions, RunSummary};
+pub use suite::{load_suite, run_suite, Suite};
 pub use validate::{Edge, Pipeline};

@@ -132,6 +132,7 @@ impl NodeKind {
                     opt("vertices2d", Points2d),
                     opt("joints2d", Points2d),
                     opt("vertices_cam", Vertices),
+                    opt("joints_cam", Joints),
                 ],
             ),
             Self::Visibility(_) => {
@@ -158,7 +159,13 @@ impl NodeKind {
             Self::MeshWriter(_) => (ports![req("vertices", Vertices)], &[]),
             Self::ParamWriter(_) => (ports![req("params", Params)], &[]),
             Self::OverlayWriter(_) => (
-                ports![req("vertices2d", Points2d), req("crop", Crop), opt("keypoints", Keypoints)],
+                ports![
+                    req("vertices2d", Points2d),
+                    req("crop", Crop),
+                    opt("keypoints", Keypoints),
+                    opt("vertices_cam", Vertices),
+                    opt("joints2d", Points2d),
+                ],
                 &[],
             ),
             Self::Plot(_) => (&[], &[]),

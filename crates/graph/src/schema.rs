@@ -146,6 +146,8 @@ pub enum NetPreset {
     Paper,
     /// Base width 16, for quick runs.
     Light,
+    /// Base width 2, for tests and smoke runs.
+    Tiny,
 }
 
 /// Settings of [`NodeKind::Regressor`].

@@ -1,0 +1,87 @@
+//! `graph-run PIPELINE --out DIR`: validates a pipeline (or a suite of pipelines) and runs it.
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use mocap_graph::{load_suite, run_pipeline, run_suite, suite::is_suite, Pipeline, RunOptions};
+use std::path::PathBuf;
+use tracing_subscriber::prelude::*;
+
+/// Runs a RON pipeline (or a `Suite` of pipelines) and writes everything under `--out`.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Args {
+    /// The pipeline or suite file (RON).
+    pipeline: PathBuf,
+    /// Output folder (created; a training run resumes from its checkpoint there).
+    #[arg(long, default_value = "out/run")]
+    out: PathBuf,
+    /// Only validate the file, run nothing.
+    #[arg(long)]
+    check: bool,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    let args = Args::parse();
+    let text = std::fs::read_to_string(&args.pipeline)
+        .with_context(|| format!("reading {}", args.pipeline.display()))?;
+    // Validate everything before creating any output.
+    enum Job {
+        One(Box<Pipeline>),
+        Suite(mocap_graph::suite::LoadedSuite),
+    }
+    let job = if is_suite(&text) {
+        Job::Suite(load_suite(&args.pipeline, &text).map_err(|e| anyhow::anyhow!("{e}"))?)
+    } else {
+        Job::One(Box::new(Pipeline::parse(&text, &args.pipeline).map_err(|e| anyhow::anyhow!("{e}"))?))
+    };
+    if args.check {
+        println!("{}: valid", args.pipeline.display());
+        return Ok(());
+    }
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let log = std::fs::File::create(args.out.join("run.log")).context("creating run.log")?;
+    let filter = || {
+        tracing_subscriber::EnvFilter::try_from_default_env()
+            .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"))
+    };
+    tracing_subscriber::registry()
+        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_filter(filter()))
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_ansi(false)
+                .with_writer(std::sync::Mutex::new(log))
+                .with_filter(filter()),
+        )
+        .init();
+    let opts = RunOptions { progress: !args.quiet };
+    let start = std::time::Instant::now();
+    match job {
+        Job::One(p) => {
+            let s = run_pipeline(&p, &args.out, &opts)?;
+            if let Some(m) = &s.metrics {
+                print!("{}", mocap_graph::metrics::markdown_table(std::slice::from_ref(m)));
+            }
+            for (k, v) in &s.losses {
+                println!("loss {k}: {v:.4}");
+            }
+        }
+        Job::Suite(s) => {
+            let sums = run_suite(&s, &args.out, &opts)?;
+            let rows: Vec<_> = sums.iter().filter_map(|s| s.metrics.clone()).collect();
+            print!("{}", mocap_graph::metrics::markdown_table(&rows));
+            println!("report: {}", args.out.join("report.md").display());
+        }
+    }
+    println!("done in {:.1} s; outputs in {}", start.elapsed().as_secs_f64(), args.out.display());
+    Ok(())
+}

@@ -1,0 +1,211 @@
+//! Sources: producers that generate or load sequences on their own thread and hand them to the
+//! runner over a bounded crossbeam channel, so data preparation runs ahead of the compute.
+
+use crate::sample::{
+    network_input, paper_params, world_to_cam_orientation, FrameTruth, Sample, SequenceSamples,
+    WorldTruth,
+};
+use crate::schema::{Evidence, NodeKind, SyntheticPreset};
+use anyhow::{anyhow, Context, Result};
+use crossbeam::channel::{bounded, Receiver};
+use mocap_data::generate::{Generator, GeneratorConfig, Preset, Sequence};
+use mocap_data::keypoints::openpose_to_smpl;
+use mocap_smpl::BodyModel;
+use mocap_types::{Crop, Keypoints2d};
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Sequences delivered by a source thread, in order.
+pub type SequenceStream = Receiver<Result<SequenceSamples>>;
+
+/// How many prepared sequences may wait in the channel.
+const AHEAD: usize = 2;
+
+/// What a source node needs to produce its samples.
+#[derive(Debug, Clone)]
+pub struct SourceOptions {
+    /// Master seed of the run.
+    pub seed: u64,
+    /// The fixed depth `D` of the camera model (for the ground-truth parameters).
+    pub depth: f32,
+    /// Side of the network input (the crop size).
+    pub crop: u32,
+}
+
+/// Starts the producer thread of a source node.
+pub fn start(kind: &NodeKind, opts: SourceOptions) -> Result<SequenceStream> {
+    let (tx, rx) = bounded(AHEAD);
+    match kind {
+        NodeKind::SyntheticSequences(s) => {
+            let preset = match s.preset {
+                SyntheticPreset::SurrealTrain => Preset::SurrealTrain,
+                SyntheticPreset::SurrealTest => Preset::SurrealTest,
+                SyntheticPreset::Studio => Preset::Studio,
+            };
+            let mut cfg = GeneratorConfig::preset(preset);
+            if s.evidence == Evidence::GroundTruth {
+                cfg = cfg.without_noise();
+            }
+            cfg.num_frames = s.frames;
+            cfg.crop_size = s.crop as u32;
+            let model = BodyModel::builtin();
+            let generator = Generator::new(model, cfg).context("synthetic sequence generator")?;
+            let count = s.sequences;
+            std::thread::Builder::new()
+                .name("source".into())
+                .spawn(move || {
+                    for i in 0..count {
+                        let _span = tracing::info_span!("source", sequence = i).entered();
+                        let r = generator
+                            .sequence(opts.seed, i)
+                            .map_err(|e| anyhow!("generating sequence {i}: {e}"))
+                            .and_then(|seq| from_synthetic(&generator, &seq, i, opts.depth));
+                        if tx.send(r).is_err() {
+                            return;
+                        }
+                    }
+                })
+                .context("starting the source thread")?;
+        }
+        NodeKind::VideoFolder(v) => {
+            let root = v.root.clone();
+            let folder = mocap_data::video::VideoFolder::open(&root)
+                .with_context(|| format!("opening video folder {}", root.display()))?;
+            tracing::info!("video folder: {}", folder.summary());
+            std::thread::Builder::new()
+                .name("source".into())
+                .spawn(move || {
+                    let r = from_video(&folder, &root, opts.crop);
+                    let _ = tx.send(r);
+                })
+                .context("starting the source thread")?;
+        }
+        NodeKind::SurrealClips(s) => {
+            return Err(anyhow!(
+                "SurrealClips ({}): the runner does not read SURREAL clips yet; convert them with \
+                 mocap-data's loader into a video folder (frames, keypoints, masks, flow) and use \
+                 a VideoFolder node",
+                s.root.display()
+            ));
+        }
+        other => return Err(anyhow!("`{}` is not a source", other.name())),
+    }
+    Ok(rx)
+}
+
+fn from_synthetic(
+    generator: &Generator,
+    seq: &Sequence,
+    index: usize,
+    depth: f32,
+) -> Result<SequenceSamples> {
+    let truth = &seq.truth;
+    let model = generator.model();
+    let rest = model.rest_joints(&truth.betas).context("rest joints of the true shape")?;
+    let rest_root = [rest[0], rest[1], rest[2]];
+    let layout = truth.meta.keypoint_layout;
+    let mut frames = Vec::with_capacity(seq.frames.len());
+    for (t, (data, ft)) in seq.frames.iter().zip(&truth.frames).enumerate() {
+        let what = |f: &str| anyhow!("sequence {index} frame {t}: no {f}");
+        let crop_rec = ft.crop.ok_or_else(|| what("crop"))?;
+        let crop = Crop::new(crop_rec.centre, crop_rec.side, crop_rec.size)
+            .map_err(|e| anyhow!("sequence {index} frame {t}: crop: {e}"))?;
+        let kp_op = data.keypoints.as_ref().ok_or_else(|| what("keypoints"))?;
+        let keypoints = openpose_to_smpl(kp_op, layout);
+        let crop_rgb = data.crop_rgb.as_ref().ok_or_else(|| what("crop image"))?;
+        let input = network_input(crop_rgb, &keypoints_in_crop(&keypoints, &crop));
+        let world = WorldTruth {
+            pose: &ft.pose,
+            betas: &truth.betas,
+            joints_world: &ft.joints3d,
+            joints2d: &ft.joints2d,
+            cam_rotation: truth.camera.rotation,
+            rest_root,
+        };
+        let (params, joints) = paper_params(&world, &crop, depth);
+        let vertices = truth
+            .vertices
+            .as_ref()
+            .and_then(|v| v.get(t))
+            .map(|v| world_to_cam_orientation(&world, v));
+        frames.push(Sample {
+            sequence: index,
+            frame: t,
+            crop,
+            input: Arc::new(input),
+            keypoints,
+            mask: data.mask.clone().map(Arc::new),
+            flow: data.flow.clone().map(Arc::new),
+            rgb: data.rgb.clone().map(Arc::new),
+            truth: Some(FrameTruth { params, joints, vertices }),
+        });
+    }
+    Ok(SequenceSamples { name: truth.meta.name.clone(), index, frames })
+}
+
+/// Keypoints mapped from full-image into crop pixels.
+pub fn keypoints_in_crop(kp: &Keypoints2d, crop: &Crop) -> Keypoints2d {
+    let pts = kp.points().iter().map(|&p| crop.full_to_crop(p)).collect();
+    Keypoints2d::new(pts, kp.confidences().to_vec()).unwrap_or_else(|_| kp.clone())
+}
+
+fn from_video(
+    folder: &mocap_data::video::VideoFolder,
+    root: &std::path::Path,
+    size: u32,
+) -> Result<SequenceSamples> {
+    let mut frames = Vec::with_capacity(folder.len());
+    for i in 0..folder.len() {
+        let rgb = folder.frame(i)?;
+        let keypoints = match folder.keypoints(i)? {
+            Some((kp, layout)) => openpose_to_smpl(&kp, layout),
+            None => Keypoints2d::new(vec![[0.0; 2]; 24], vec![0.0; 24])?,
+        };
+        let confident: Vec<[f32; 2]> = keypoints
+            .points()
+            .iter()
+            .zip(keypoints.confidences())
+            .filter(|(_, &c)| c > 0.0)
+            .map(|(p, _)| *p)
+            .collect();
+        let crop = if confident.len() >= 2 {
+            let min = confident.iter().fold([f32::MAX; 2], |m, p| [m[0].min(p[0]), m[1].min(p[1])]);
+            let max = confident.iter().fold([f32::MIN; 2], |m, p| [m[0].max(p[0]), m[1].max(p[1])]);
+            Crop::around_box(min, max, 1.25, size)?
+        } else {
+            let (w, h) = (rgb.width() as f32, rgb.height() as f32);
+            Crop::new([0.5 * (w - 1.0), 0.5 * (h - 1.0)], w.max(h), size)?
+        };
+        let crop_rgb = mocap_data::generate::resample_crop(&rgb, &crop);
+        let input = network_input(&crop_rgb, &keypoints_in_crop(&keypoints, &crop));
+        let mask = folder.mask(i).ok().map(Arc::new);
+        let flow = if i + 1 < folder.len() { folder.flow(i).ok().map(Arc::new) } else { None };
+        frames.push(Sample {
+            sequence: 0,
+            frame: i,
+            crop,
+            input: Arc::new(input),
+            keypoints,
+            mask,
+            flow,
+            rgb: Some(Arc::new(rgb)),
+            truth: None,
+        });
+    }
+    let name = root
+        .file_name()
+        .map_or_else(|| "video".to_string(), |s| s.to_string_lossy().into_owned());
+    Ok(SequenceSamples { name, index: 0, frames })
+}
+
+/// Where a source reads from, for logs.
+pub fn describe(kind: &NodeKind) -> String {
+    match kind {
+        NodeKind::SyntheticSequences(s) => {
+            format!("{:?} x{} sequences of {} frames", s.preset, s.sequences, s.frames)
+        }
+        NodeKind::VideoFolder(v) => PathBuf::from(&v.root).display().to_string(),
+        NodeKind::SurrealClips(s) => s.root.display().to_string(),
+        _ => String::new(),
+    }
+}

@@ -1,0 +1,320 @@
+//! Files a run writes: OBJ meshes, parameters (JSON and smplx-style `.npz`), overlays and
+//! plots. Every file is written to a temporary name and renamed, so a crash never leaves a
+//! half-written file under the final name.
+
+use crate::nodes::{rotation_of, SinkState};
+use crate::sample::{mat_vec, Params};
+use anyhow::{Context, Result};
+use image::RgbImage;
+use mocap_smpl::BodyModel;
+use mocap_types::Keypoints2d;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Writes `bytes` to `path` atomically (temporary file in the same folder, then rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+    let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    f.write_all(bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    f.sync_all().ok();
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
+}
+
+/// A Wavefront OBJ of a mesh.
+pub fn write_obj(path: &Path, vertices: &[[f32; 3]], faces: &[[u32; 3]]) -> Result<()> {
+    let mut s = String::with_capacity(vertices.len() * 32 + faces.len() * 24);
+    for v in vertices {
+        s.push_str(&format!("v {:.6} {:.6} {:.6}\n", v[0], v[1], v[2]));
+    }
+    for f in faces {
+        s.push_str(&format!("f {} {} {}\n", f[0] + 1, f[1] + 1, f[2] + 1));
+    }
+    write_atomic(path, s.as_bytes())
+}
+
+fn npy_bytes(shape: &[u64], data: &[f32]) -> Result<Vec<u8>> {
+    use npyz::WriterBuilder;
+    let mut bytes = Vec::new();
+    {
+        let mut w = npyz::WriteOptions::new()
+            .default_dtype()
+            .shape(shape)
+            .writer(&mut bytes)
+            .begin_nd()?;
+        w.extend(data.iter().copied())?;
+        w.finish()?;
+    }
+    Ok(bytes)
+}
+
+/// Writes `.npz` arrays (float32).
+pub fn write_npz(path: &Path, arrays: &[(&str, Vec<u64>, Vec<f32>)]) -> Result<()> {
+    let mut buf = std::io::Cursor::new(Vec::new());
+    {
+        let mut zip = zip::ZipWriter::new(&mut buf);
+        let opts = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Stored);
+        for (name, shape, data) in arrays {
+            zip.start_file(format!("{name}.npy"), opts)?;
+            zip.write_all(&npy_bytes(shape, data)?)?;
+        }
+        zip.finish()?;
+    }
+    write_atomic(path, &buf.into_inner())
+}
+
+/// Per-frame parameters: `params.json` (the paper's parameters, per sequence and frame) and,
+/// per sequence, `<sequence>.npz` with smplx's keys: `betas` (N x 10), `body_pose` (N x 69),
+/// `global_orient` (N x 3, the camera rotation as axis-angle: the body in the camera's
+/// orientation) and `transl` (N x 3) chosen so that smplx's output equals `R X + (tx, ty, D)`
+/// (smplx rotates about the pelvis: `transl = t + R J0 - J0`), plus `focal_length` (N, in
+/// full-image pixels) and `crop` (N x 3: centre x, centre y, side).
+pub fn write_params(sinks: &SinkState, model: &BodyModel, depth: f32) -> Result<Vec<PathBuf>> {
+    let mut by_seq: std::collections::BTreeMap<usize, Vec<&(usize, usize, Params, mocap_types::Crop)>> =
+        Default::default();
+    for rec in &sinks.params {
+        by_seq.entry(rec.0).or_default().push(rec);
+    }
+    let dir = sinks.out.join("params");
+    let mut written = Vec::new();
+    let mut json = serde_json::Map::new();
+    for (seq, mut recs) in by_seq {
+        recs.sort_by_key(|r| r.1);
+        let name = sinks.sequence_names.get(&seq).cloned().unwrap_or_else(|| format!("seq_{seq:05}"));
+        let n = recs.len() as u64;
+        let (mut betas, mut body, mut orient, mut transl, mut focal, mut crop) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let mut frames = Vec::new();
+        for (_, frame, p, c) in recs {
+            let mut b = p.betas.clone();
+            b.resize(model.num_betas(), 0.0);
+            let rest = model.rest_joints(&b).context("rest joints of predicted betas")?;
+            let j0 = [rest[0], rest[1], rest[2]];
+            let r = rotation_of(p);
+            let rj0 = mat_vec(&r, j0);
+            betas.extend(p.betas.iter().copied().chain(std::iter::repeat(0.0)).take(10));
+            body.extend_from_slice(&p.pose);
+            orient.extend(mocap_camera::matrix_to_axis_angle(&r));
+            transl.extend([
+                p.trans[0] + rj0[0] - j0[0],
+                p.trans[1] + rj0[1] - j0[1],
+                depth + rj0[2] - j0[2],
+            ]);
+            focal.push(p.focal / c.scale());
+            crop.extend([c.centre[0], c.centre[1], c.side]);
+            frames.push(serde_json::json!({
+                "frame": frame, "body_pose": p.pose, "betas": p.betas, "angles": p.angles,
+                "trans": p.trans, "focal_crop": p.focal, "crop": {"centre": c.centre, "side": c.side, "size": c.size},
+            }));
+        }
+        let path = dir.join(format!("{name}.npz"));
+        write_npz(
+            &path,
+            &[
+                ("betas", vec![n, 10], betas),
+                ("body_pose", vec![n, 69], body),
+                ("global_orient", vec![n, 3], orient),
+                ("transl", vec![n, 3], transl),
+                ("focal_length", vec![n], focal),
+                ("crop", vec![n, 3], crop),
+            ],
+        )?;
+        written.push(path);
+        json.insert(name, serde_json::Value::Array(frames));
+    }
+    let path = dir.join("params.json");
+    write_atomic(&path, serde_json::to_string_pretty(&json)?.as_bytes())?;
+    written.push(path);
+    Ok(written)
+}
+
+fn blend(img: &mut RgbImage, x: i64, y: i64, c: [f32; 3], a: f32) {
+    if x < 0 || y < 0 || x >= i64::from(img.width()) || y >= i64::from(img.height()) {
+        return;
+    }
+    let p = img.get_pixel_mut(x as u32, y as u32);
+    for k in 0..3 {
+        p.0[k] = (f32::from(p.0[k]) * (1.0 - a) + c[k] * a).clamp(0.0, 255.0) as u8;
+    }
+}
+
+fn cross_mark(img: &mut RgbImage, p: [f32; 2], c: [f32; 3]) {
+    if !(p[0].is_finite() && p[1].is_finite()) {
+        return;
+    }
+    let (x, y) = (p[0].round() as i64, p[1].round() as i64);
+    for d in -3..=3 {
+        blend(img, x + d, y, c, 1.0);
+        blend(img, x, y + d, c, 1.0);
+    }
+}
+
+/// The frame with the predicted mesh drawn over it (z-buffered, shaded by the facet normal
+/// when camera-frame vertices are given, else vertex dots), detected keypoints as green
+/// crosses and projected joints as red crosses.
+pub fn overlay(
+    rgb: &RgbImage,
+    uv: &[[f32; 2]],
+    cam: Option<&[[f32; 3]]>,
+    faces: &[[u32; 3]],
+    keypoints: Option<&Keypoints2d>,
+    joints2d: Option<&[[f32; 2]]>,
+) -> RgbImage {
+    let mut img = rgb.clone();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    match cam {
+        Some(cam) => {
+            let mut zbuf = vec![f32::INFINITY; w * h];
+            let mut shade = vec![-1.0f32; w * h];
+            for f in faces {
+                let [a, b, c] = f.map(|i| i as usize);
+                if a >= uv.len() || b >= uv.len() || c >= uv.len() {
+                    continue;
+                }
+                let (pa, pb, pc) = (uv[a], uv[b], uv[c]);
+                let (xa, xb, xc) = (cam[a], cam[b], cam[c]);
+                let e1 = [xb[0] - xa[0], xb[1] - xa[1], xb[2] - xa[2]];
+                let e2 = [xc[0] - xa[0], xc[1] - xa[1], xc[2] - xa[2]];
+                let n = [
+                    e1[1] * e2[2] - e1[2] * e2[1],
+                    e1[2] * e2[0] - e1[0] * e2[2],
+                    e1[0] * e2[1] - e1[1] * e2[0],
+                ];
+                let nl = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-12);
+                let cz = (xa[2] + xb[2] + xc[2]) / 3.0;
+                let centre = [(xa[0] + xb[0] + xc[0]) / 3.0, (xa[1] + xb[1] + xc[1]) / 3.0, cz];
+                let cl = (centre[0].powi(2) + centre[1].powi(2) + cz.powi(2)).sqrt().max(1e-12);
+                let lambert =
+                    ((n[0] * centre[0] + n[1] * centre[1] + n[2] * centre[2]) / (nl * cl)).abs();
+                let minx = pa[0].min(pb[0]).min(pc[0]).floor().max(0.0) as usize;
+                let maxx = (pa[0].max(pb[0]).max(pc[0]).ceil() as i64).min(w as i64 - 1);
+                let miny = pa[1].min(pb[1]).min(pc[1]).floor().max(0.0) as usize;
+                let maxy = (pa[1].max(pb[1]).max(pc[1]).ceil() as i64).min(h as i64 - 1);
+                if maxx < 0 || maxy < 0 || !(pa[0].is_finite() && pb[0].is_finite() && pc[0].is_finite()) {
+                    continue;
+                }
+                let area = (pb[0] - pa[0]) * (pc[1] - pa[1]) - (pb[1] - pa[1]) * (pc[0] - pa[0]);
+                if area.abs() < 1e-9 {
+                    continue;
+                }
+                for y in miny..=maxy as usize {
+                    for x in minx..=maxx as usize {
+                        let (px, py) = (x as f32, y as f32);
+                        let w0 = ((pb[0] - px) * (pc[1] - py) - (pb[1] - py) * (pc[0] - px)) / area;
+                        let w1 = ((pc[0] - px) * (pa[1] - py) - (pc[1] - py) * (pa[0] - px)) / area;
+                        let w2 = 1.0 - w0 - w1;
+                        if w0 < 0.0 || w1 < 0.0 || w2 < 0.0 {
+                            continue;
+                        }
+                        let z = w0 * xa[2] + w1 * xb[2] + w2 * xc[2];
+                        let k = y * w + x;
+                        if z < zbuf[k] {
+                            zbuf[k] = z;
+                            shade[k] = lambert;
+                        }
+                    }
+                }
+            }
+            for (k, &s) in shade.iter().enumerate() {
+                if s >= 0.0 {
+                    let l = 0.25 + 0.75 * s;
+                    blend(&mut img, (k % w) as i64, (k / w) as i64, [120.0 * l + 60.0, 170.0 * l + 40.0, 255.0 * l], 0.7);
+                }
+            }
+        }
+        None => {
+            for p in uv {
+                if p[0].is_finite() && p[1].is_finite() {
+                    blend(&mut img, p[0].round() as i64, p[1].round() as i64, [90.0, 160.0, 255.0], 0.8);
+                }
+            }
+        }
+    }
+    if let Some(kp) = keypoints {
+        for (p, &c) in kp.points().iter().zip(kp.confidences()) {
+            if c > 0.0 {
+                cross_mark(&mut img, *p, [40.0, 230.0, 40.0]);
+            }
+        }
+    }
+    if let Some(j) = joints2d {
+        for p in j {
+            cross_mark(&mut img, *p, [240.0, 40.0, 40.0]);
+        }
+    }
+    img
+}
+
+/// One named curve.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct Curve {
+    /// Legend label.
+    pub label: String,
+    /// `(iteration, value)` points.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A line plot (PNG) of curves against iterations.
+pub fn plot(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> Result<()> {
+    use plotters::prelude::*;
+    let finite: Vec<(f64, f64)> = curves
+        .iter()
+        .flat_map(|c| c.points.iter().copied())
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .collect();
+    if finite.is_empty() {
+        return Ok(());
+    }
+    let (xmin, xmax) = finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (ymin, ymax) = finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    let pad = ((ymax - ymin) * 0.08).max(1e-6);
+    let xmax = if xmax > xmin { xmax } else { xmin + 1.0 };
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let (w, h) = (800u32, 500u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 22))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(xmin..xmax, (ymin - pad)..(ymax + pad))
+            .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("iteration")
+            .y_desc(y_label)
+            .draw()
+            .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+        for (i, c) in curves.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            chart
+                .draw_series(LineSeries::new(
+                    c.points.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite()),
+                    color.stroke_width(2),
+                ))
+                .map_err(|e| anyhow::anyhow!("plot: {e}"))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+        root.present().map_err(|e| anyhow::anyhow!("plot: {e}"))?;
+    }
+    let img = RgbImage::from_raw(w, h, buf).ok_or_else(|| anyhow::anyhow!("plot buffer"))?;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    write_atomic(path, &png)
+}
