@@ -443,6 +443,18 @@ fn shape_components_do_what_they_say() {
     // beta9: upper arm thicker.
     let arm = |v: &[V3]| extent(v, 2, |p| (p[0] - 0.3).abs() < 0.01);
     assert!(arm(&rest(&m, &betas(9, 2.0))) > arm(&base) + 0.008);
+    // Every component is left/right symmetric: the regressed joints stay mirror images (to a
+    // few mm at beta = 3: the mesh itself is not exactly symmetric).
+    let pairs =
+        [(1, 2), (4, 5), (7, 8), (10, 11), (13, 14), (16, 17), (18, 19), (20, 21), (22, 23)];
+    for k in 0..10 {
+        let j = m.rest_joints(&betas(k, 3.0)).unwrap();
+        for (l, r) in pairs {
+            let (pl, pr) = (joint(&j, l), joint(&j, r));
+            let err = (pl[0] + pr[0]).abs().max((pl[1] - pr[1]).abs()).max((pl[2] - pr[2]).abs());
+            assert!(err < 5e-3, "beta{k} = 3: joints {l}/{r} not mirror images ({pl:?} vs {pr:?})");
+        }
+    }
     // Every component at +-3 keeps a closed outward surface of plausible size.
     for k in 0..10 {
         for s in [-3.0, 3.0] {

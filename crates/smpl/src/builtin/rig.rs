@@ -43,7 +43,9 @@ pub(crate) fn cores(j: &[V3; NUM_JOINTS]) -> [Core; NUM_JOINTS] {
     let l_fingertip = [0.842, 0.224, -0.040];
     let l_heel = [0.088, -1.122, -0.045];
     let l_toe = [0.120, -1.150, 0.178];
-    let m = |k: Core| Core { a: mirror(k.a), b: mirror(k.b), ..k };
+    // The right-side core: mirrored ends, following the right-side joints.
+    let side = |j: usize| right_of(j).unwrap_or(j);
+    let m = |k: Core| Core { a: mirror(k.a), b: mirror(k.b), ja: side(k.ja), jb: side(k.jb), ..k };
     let l_hip = c(j[1], j[4], 0.080, 0.052, 1, 4);
     let l_knee = c(j[4], j[7], 0.052, 0.035, 4, 7);
     let l_ankle = c(l_heel, j[10], 0.035, 0.030, 7, 10);
