@@ -373,6 +373,13 @@ pub(crate) fn batch_stats(rows: usize, c: usize, x: &[f32], eps: f32) -> BnStats
     }
 }
 
+/// The per-channel affine map of BatchNorm: `gamma * (x - mean) * inv_std + beta = a * x + shift`.
+fn fold_affine(mean: &[f32], inv_std: &[f32], gamma: &[f32], beta: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let a: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
+    let shift = beta.iter().zip(mean).zip(&a).map(|((b, m), a)| b - a * m).collect();
+    (a, shift)
+}
+
 /// Fused BatchNorm + LeakyReLU forward: `y = lrelu(gamma * (x - mean) * inv_std + beta)`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn bn_lrelu_forward(
@@ -386,9 +393,7 @@ pub(crate) fn bn_lrelu_forward(
     slope: f32,
     y: &mut [f32],
 ) {
-    // Fold into y = a * x + b per channel.
-    let a: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
-    let bb: Vec<f32> = beta.iter().zip(mean).zip(&a).map(|((b, m), a)| b - a * m).collect();
+    let (a, bb) = fold_affine(mean, inv_std, gamma, beta);
     let rows_per = (16384 / c).max(1);
     y[..rows * c]
         .par_chunks_mut(rows_per * c)
@@ -423,8 +428,7 @@ pub(crate) fn bn_lrelu_backward(
     dx: &mut [f32],
 ) {
     // Per channel: z = a * x + shift (the pre-activation), xhat = (x - mean) * inv_std.
-    let a: Vec<f32> = gamma.iter().zip(inv_std).map(|(g, s)| g * s).collect();
-    let shift: Vec<f32> = beta.iter().zip(mean).zip(&a).map(|((b, m), a)| b - a * m).collect();
+    let (a, shift) = fold_affine(mean, inv_std, gamma, beta);
     let sums = channel_reduce(rows, c, 2, |r, acc| {
         let (s_dz, s_dzx) = acc.split_at_mut(c);
         let (xr, gr) = (&x[r * c..(r + 1) * c], &dy[r * c..(r + 1) * c]);

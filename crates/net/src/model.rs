@@ -181,8 +181,8 @@ impl<const CO: usize, const K: usize, const S: usize> ConvLayer for ConvBn<CO, K
     }
 }
 
-/// A fully connected layer with `O` outputs (weight `(O, in)`), or a runtime output count when
-/// `O == 0` is not expressible: the output layer uses [`OutDense`].
+/// A fully connected layer: weight of shape `SW` (`(out, in)`), bias of shape `SB`; the hidden
+/// layers fix `out` at compile time ([`Hidden`]), the output layer at run time ([`OutDense`]).
 pub(crate) struct Dense<SW: Shape, SB: Shape> {
     w: Param<SW>,
     b: Param<SB>,
