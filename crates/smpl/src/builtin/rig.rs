@@ -309,7 +309,7 @@ fn belly(p: V3, n: V3, _: &[f64; NUM_JOINTS]) -> V3 {
 fn weight_extra(p: V3, n: V3, w: &[f64; NUM_JOINTS]) -> V3 {
     // Belly, and the waist's sides filling in above the hips.
     let flank = bump([p[0].abs(), p[1], p[2]], [0.135, -0.16, 0.0], [0.04, 0.06, 0.09]);
-    add(scale(belly(p, n, w), 0.6), scale(n, 0.004 * w[0] + 0.012 * flank))
+    add(scale(belly(p, n, w), 0.6), scale(n, 0.004 * w[0] + 0.008 * flank))
 }
 
 fn chest_extra(p: V3, n: V3, _: &[f64; NUM_JOINTS]) -> V3 {
@@ -348,7 +348,7 @@ fn components() -> Vec<Component> {
         Component::new()
             .girth(0, [0.095, 0.0, 0.095])
             .girth(1, [0.065, 0.085, 0.09])
-            .iso(3, 0.11)
+            .iso(3, 0.095)
             .iso(4, 0.06)
             .iso(6, 0.09)
             .iso(7, 0.02)
