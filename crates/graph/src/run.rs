@@ -449,6 +449,13 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                     };
                     let _span = tracing::info_span!("train", epoch, step = k).entered();
                     let losses = graph.step(&mut step, true)?;
+                    if epoch + 1 == *epochs {
+                        for &(i, v) in &losses {
+                            let e = &mut final_losses[loss_pos[&i]];
+                            e.0 += v;
+                            e.1 += 1;
+                        }
+                    }
                     record(state.steps, &losses, &mut sinks);
                     state.steps += 1;
                     pb.inc(1);

@@ -1,0 +1,179 @@
+//! End-to-end tests of whole pipelines on tiny sizes (tiny network, 32 px crops, a few frames).
+
+use mocap::graph::{run_pipeline, Pipeline, RunOptions, RunSummary};
+use std::path::{Path, PathBuf};
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("mocap-e2e-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A pipeline with a predictor, the geometry, the given loss nodes and the sinks.
+fn pipeline(predictor: &str, losses: &str, schedule: &str) -> String {
+    format!(
+        r#"Pipeline(
+    name: "e2e",
+    seed: 5,
+    nodes: {{
+        "data": (kind: SyntheticSequences(preset: SurrealTest, sequences: 1, frames: 4, crop: 32)),
+        {predictor}
+        "body": (kind: Smpl(), inputs: {{ "params": "net.params" }}),
+        "cam": (kind: Camera(projection: FixedDepth(5.0)), inputs: {{
+            "params": "net.params", "vertices": "body.vertices", "joints": "body.joints",
+        }}),
+        "vis": (kind: Visibility(), inputs: {{ "vertices_cam": "cam.vertices_cam" }}),
+{losses}
+        "metrics": (kind: Metrics(), inputs: {{
+            "vertices": "cam.vertices_cam", "joints": "cam.joints_cam", "gt": "data.gt",
+        }}),
+        "params": (kind: ParamWriter(), inputs: {{ "params": "net.params" }}),
+    }},
+    schedule: {schedule},
+)"#
+    )
+}
+
+const NET: &str = r#""net": (kind: Regressor(preset: Tiny), inputs: { "image": "data.crop" }),"#;
+const TRUTH: &str = r#""net": (kind: GroundTruth(), inputs: { "gt": "data.gt" }),"#;
+const KPT: &str = r#"        "kpt": (kind: KeypointLoss(), inputs: { "joints2d": "cam.joints2d", "keypoints": "data.keypoints" }),"#;
+const SEG: &str = r#"        "seg": (kind: SegmentationLoss(), inputs: { "vertices2d": "cam.vertices2d", "mask": "data.mask" }),"#;
+const MOTION: &str = r#"        "motion": (kind: MotionLoss(), inputs: { "vertices2d": "cam.vertices2d", "flow": "data.flow", "visible": "vis.visible" }),"#;
+
+fn run(text: &str, dir: &Path, name: &str) -> RunSummary {
+    let file = dir.join(format!("{name}.ron"));
+    std::fs::write(&file, text).unwrap();
+    let p = Pipeline::load(&file).unwrap();
+    run_pipeline(&p, &dir.join(name), &RunOptions::default()).unwrap()
+}
+
+fn loss_ids(s: &RunSummary) -> Vec<&str> {
+    let mut ids: Vec<&str> = s.losses.iter().map(|(k, _)| k.as_str()).collect();
+    ids.sort_unstable();
+    ids
+}
+
+#[test]
+fn ground_truth_pipeline_runs_and_writes_metrics_near_zero() {
+    let dir = temp_dir("truth");
+    let s = run(&pipeline(TRUTH, &format!("{KPT}\n{SEG}\n{MOTION}"), "Evaluate"), &dir, "truth");
+    let out = dir.join("truth");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("metrics.json")).unwrap()).unwrap();
+    let entry = &json[0];
+    for key in ["method", "surface_mm", "per_joint_mm", "recon_mm", "pa_mpjpe_mm", "frames"] {
+        assert!(entry.get(key).is_some(), "metrics.json lacks `{key}`: {json}");
+    }
+    assert_eq!(entry["frames"], 4);
+    let m = s.metrics.unwrap();
+    // The ground truth predicts itself: every error vanishes (float rounding only).
+    assert!(m.per_joint_mm < 1e-2 && m.surface_mm < 1e-2 && m.pa_mpjpe_mm < 1e-2, "{m:?}");
+    // Its re-projection is consistent with the exact evidence: a pixel or so of keypoint error
+    // (the fixed depth differs from the true one).
+    let kpt = s.losses.iter().find(|(k, _)| k == "kpt").unwrap().1;
+    assert!(kpt < 4.0, "keypoint loss of the ground truth: {kpt} px^2");
+    assert!(out.join("metrics.md").exists());
+    assert!(out.join("params").join("params.json").exists());
+    assert!(out.join("params").join("seq_00000.npz").exists());
+    assert!(out.join("resolved.json").exists() && out.join("pipeline.ron").exists());
+}
+
+#[test]
+fn swapping_loss_nodes_changes_which_losses_run() {
+    let dir = temp_dir("swap");
+    let adapt = "Adapt(iterations: 2, learning_rate: 1e-4, pairs_per_batch: 1)";
+    let a = run(&pipeline(NET, KPT, adapt), &dir, "kpt");
+    let b = run(&pipeline(NET, &format!("{KPT}\n{SEG}\n{MOTION}"), adapt), &dir, "all");
+    assert_eq!(loss_ids(&a), ["kpt"]);
+    assert_eq!(loss_ids(&b), ["kpt", "motion", "seg"]);
+    let labels: Vec<&str> = b.curves.iter().map(|c| c.label.as_str()).collect();
+    assert!(labels.contains(&"seg") && labels.contains(&"motion"), "{labels:?}");
+    assert!(b.losses.iter().all(|(_, v)| v.is_finite() && *v > 0.0), "{:?}", b.losses);
+}
+
+#[test]
+fn adaptation_lowers_the_self_supervised_loss() {
+    let dir = temp_dir("adapt");
+    let before = run(&pipeline(NET, KPT, "Evaluate"), &dir, "before");
+    let after = run(
+        &pipeline(NET, KPT, "Adapt(iterations: 40, learning_rate: 1e-3, pairs_per_batch: 2, batchnorm: Frozen)"),
+        &dir,
+        "after",
+    );
+    let (l0, l1) = (before.losses[0].1, after.losses[0].1);
+    assert!(l1 < 0.5 * l0, "keypoint loss before {l0}, after adaptation {l1}");
+}
+
+#[test]
+fn direct_optimisation_lowers_the_loss_from_its_initialisation() {
+    let dir = temp_dir("optimize");
+    let free = r#""net": (kind: FreeParameters(init: GtRotation), inputs: { "gt": "data.gt" }),"#;
+    let s = run(&pipeline(free, KPT, "Optimize(iterations: 60, learning_rate: 0.02)"), &dir, "opt");
+    let total = &s.curves[0].points;
+    let (first, last) = (total[0].1, total[total.len() - 1].1);
+    assert!(last < 0.2 * first, "loss {first} -> {last}");
+}
+
+#[test]
+fn training_resumes_from_its_checkpoint() {
+    let dir = temp_dir("resume");
+    let train = |epochs: usize| {
+        format!(
+            r#"Pipeline(
+    seed: 2,
+    nodes: {{
+        "data": (kind: SyntheticSequences(preset: SurrealTrain, sequences: 1, frames: 4, crop: 32)),
+        "net": (kind: Regressor(preset: Tiny), inputs: {{ "image": "data.crop" }}),
+        "sup": (kind: ParameterSupervision(), inputs: {{ "params": "net.params", "gt": "data.gt" }}),
+    }},
+    schedule: Train(epochs: {epochs}, batch: 2, learning_rate: 1e-3),
+)"#
+        )
+    };
+    let a = run(&train(1), &dir, "train");
+    let state = dir.join("train").join("checkpoints").join("state.json");
+    let read = || -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap()
+    };
+    assert_eq!(read()["epochs_done"], 1);
+    assert_eq!(a.curves[0].points.len(), 2);
+    // Asking for two epochs in the same folder runs only the second one.
+    let b = run(&train(2), &dir, "train");
+    assert_eq!(read()["epochs_done"], 2);
+    assert_eq!(b.curves[0].points.first().map(|p| p.0), Some(2.0));
+}
+
+#[test]
+fn shipped_pipelines_validate_and_a_broken_edge_is_reported_at_its_position() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines");
+    let mut files: Vec<PathBuf> = Vec::new();
+    for d in [root.clone(), root.join("demo")] {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "ron") {
+                files.push(p);
+            }
+        }
+    }
+    assert!(files.len() >= 10, "{files:?}");
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        if mocap::graph::suite::is_suite(&text) {
+            mocap::graph::load_suite(f, &text).unwrap_or_else(|e| panic!("{e}"));
+        } else {
+            Pipeline::parse(&text, f).unwrap_or_else(|e| panic!("{e}"));
+        }
+    }
+    let file = root.join("selfsup_all.ron");
+    let text = std::fs::read_to_string(&file).unwrap();
+    let broken = text.replacen("\"cam.joints2d\", \"keypoints\"", "\"cam.jionts2d\", \"keypoints\"", 1);
+    assert_ne!(broken, text);
+    let err = Pipeline::parse(&broken, &file).unwrap_err();
+    let offset = broken.find("\"cam.jionts2d\"").unwrap();
+    let line = broken[..offset].matches('\n').count() + 1;
+    let col = offset - broken[..offset].rfind('\n').map_or(0, |i| i + 1) + 1;
+    let loc = err.location.unwrap();
+    assert_eq!((loc.line, loc.col), (line, col), "{err}");
+    assert!(err.to_string().contains("did you mean `joints2d`"), "{err}");
+}
