@@ -10,13 +10,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use mocap_smpl::{BodyModel, ForwardInput, Pose, Workspace};
-use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
 
-fn normal(rng: &mut StdRng) -> f32 {
-    let (u, v): (f32, f32) = (rng.gen_range(1e-7..1.0), rng.gen_range(0.0..1.0));
-    (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
-}
+#[path = "support/workload.rs"]
+mod workload;
 
 /// (total busy jiffies of the machine, jiffies of this process).
 fn jiffies() -> Option<(u64, u64)> {
@@ -57,39 +53,13 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-struct Config {
-    batch: usize,
-    grad: bool,
-    betas: Vec<f32>,
-    pose: Vec<f32>,
-    transl: Vec<f32>,
-    gv: Vec<f32>,
-    gj: Vec<f32>,
-}
-
 fn main() {
     let bursts: usize = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(5).max(1);
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/full_model.npz");
     let model = BodyModel::from_npz(&path).expect("full_model.npz");
     let nv = model.num_vertices();
-    let mut rng = StdRng::seed_from_u64(0);
-    let gv1: Vec<f32> = (0..3 * nv).map(|_| normal(&mut rng)).collect();
-    let gj1: Vec<f32> = (0..72).map(|_| normal(&mut rng)).collect();
-    let mut cfgs = Vec::new();
-    for batch in [1usize, 8, 64] {
-        let betas: Vec<f32> = (0..batch * 10).map(|_| normal(&mut rng)).collect();
-        let pose: Vec<f32> = (0..batch * 72)
-            .map(|i| if i % 72 < 3 { 0.5 } else { 0.3 } * normal(&mut rng))
-            .collect();
-        let transl: Vec<f32> = (0..batch * 3).map(|_| normal(&mut rng)).collect();
-        let gv: Vec<f32> = (0..batch).flat_map(|_| gv1.iter().copied()).collect();
-        let gj: Vec<f32> = (0..batch).flat_map(|_| gj1.iter().copied()).collect();
-        for grad in [false, true] {
-            let (betas, pose, transl) = (betas.clone(), pose.clone(), transl.clone());
-            let (gv, gj) = (gv.clone(), gj.clone());
-            cfgs.push(Config { batch, grad, betas, pose, transl, gv, gj });
-        }
-    }
+    let cfgs: Vec<(workload::Workload, bool)> =
+        workload::workloads(nv).into_iter().flat_map(|w| [(w.clone(), false), (w, true)]).collect();
     let runs = |b: usize| match b {
         1 => 100,
         8 => 50,
@@ -99,13 +69,13 @@ fn main() {
     let mut times: Vec<Vec<Vec<f64>>> = vec![Vec::new(); cfgs.len()];
     let mut loads: Vec<Vec<f64>> = vec![Vec::new(); cfgs.len()];
     for _ in 0..bursts {
-        for (ci, c) in cfgs.iter().enumerate() {
+        for (ci, (c, grad)) in cfgs.iter().enumerate() {
             let u = wait_quiet();
             let input =
                 ForwardInput::new(c.batch, &c.betas, Pose::Full(&c.pose)).with_transl(&c.transl);
             let run = |ws: &mut Workspace| {
                 model.forward(&input, ws).expect("forward");
-                if c.grad {
+                if *grad {
                     model.vjp(ws, Some(&c.gv), Some(&c.gj)).expect("vjp");
                 }
             };
@@ -123,12 +93,12 @@ fn main() {
         }
     }
     println!("mocap-smpl f32, {} rayon threads", rayon::current_num_threads());
-    for (ci, c) in cfgs.iter().enumerate() {
+    for (ci, (c, grad)) in cfgs.iter().enumerate() {
         let best = times[ci].iter_mut().map(|b| median(b)).fold(f64::INFINITY, f64::min);
         let mut all: Vec<f64> = times[ci].iter().flatten().copied().collect();
         let overall = median(&mut all);
         let p10 = all[all.len() / 10];
-        let mode = if c.grad { "forward+backward" } else { "forward" };
+        let mode = if *grad { "forward+backward" } else { "forward" };
         println!(
             "B={:3} {:17} best-burst median {:8.3} ms | overall median {:8.3} | p10 {:8.3} | {:8.1} meshes/s | {:6.2} Mvert/s | other load {:.2}",
             c.batch,

@@ -155,7 +155,41 @@ macro_rules! dispatch {
         $generic::<false>($($arg),*)
     }};
 }
-pub(crate) use dispatch;
+
+/// Defines `fn $name(args)` running `$generic::<true>` compiled for AVX-512+FMA or AVX2+FMA
+/// when the CPU has them (runtime detection), else the portable `$generic::<false>`.
+macro_rules! multiversion {
+    ($(#[$attr:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $generic:ident) => {
+        $(#[$attr])*
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,fma")]
+                fn avx512($($arg: $ty),*) {
+                    $generic::<true>($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                fn avx2($($arg: $ty),*) {
+                    $generic::<true>($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU supports the features `avx512` is compiled for.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: as above, for `avx2`.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $generic::<false>($($arg),*)
+        }
+    };
+}
+pub(crate) use multiversion;
 
 /// `a * b + c`, fused when the caller is compiled with FMA.
 #[inline(always)]

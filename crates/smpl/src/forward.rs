@@ -3,7 +3,7 @@
 use mocap_types::NUM_JOINTS;
 use rayon::prelude::*;
 
-use crate::blend::{self, dispatch};
+use crate::blend::{self, multiversion};
 use crate::body_model::{BodyModel, SparseWeights};
 use crate::error::{Result, SmplError};
 use crate::model::NUM_POSE_BLEND;
@@ -267,47 +267,16 @@ pub(crate) fn blended_transform(
     m
 }
 
-/// Skins the vertices `v0 .. v0 + vp.len() / 3` and adds the translation.
-fn skin_chunk(
-    skin: &SparseWeights,
-    a: &[[f32; 16]; NUM_JOINTS],
-    transl: [f32; 3],
-    v0: usize,
-    vp: &[f32],
-    out: &mut [f32],
-) {
-    dispatch!(
-        skin_chunk_avx512,
-        skin_chunk_avx2,
-        skin_chunk_generic,
-        (skin, a, transl, v0, vp, out)
-    )
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,fma")]
-fn skin_chunk_avx512(
-    skin: &SparseWeights,
-    a: &[[f32; 16]; NUM_JOINTS],
-    transl: [f32; 3],
-    v0: usize,
-    vp: &[f32],
-    out: &mut [f32],
-) {
-    skin_chunk_generic::<true>(skin, a, transl, v0, vp, out);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn skin_chunk_avx2(
-    skin: &SparseWeights,
-    a: &[[f32; 16]; NUM_JOINTS],
-    transl: [f32; 3],
-    v0: usize,
-    vp: &[f32],
-    out: &mut [f32],
-) {
-    skin_chunk_generic::<true>(skin, a, transl, v0, vp, out);
+multiversion! {
+    /// Skins the vertices `v0 .. v0 + vp.len() / 3` and adds the translation.
+    fn skin_chunk(
+        skin: &SparseWeights,
+        a: &[[f32; 16]; NUM_JOINTS],
+        transl: [f32; 3],
+        v0: usize,
+        vp: &[f32],
+        out: &mut [f32],
+    ) => skin_chunk_generic
 }
 
 #[inline(always)]

@@ -3,7 +3,7 @@
 use mocap_types::NUM_JOINTS;
 use rayon::prelude::*;
 
-use crate::blend::{self, dispatch, madd};
+use crate::blend::{self, madd, multiversion};
 use crate::body_model::{BodyModel, SparseWeights};
 use crate::error::{Result, SmplError};
 use crate::forward::{blended_transform, check_values};
@@ -255,46 +255,18 @@ impl BodyModel {
     }
 }
 
-/// Skinning backward for vertices `v0 ..`: writes d v_posed and the chunk's partial sums of
-/// d A_k (24 x 12) and d transl (3) into `partial`.
-fn skin_chunk_vjp(
-    skin: &SparseWeights,
-    a: &[[f32; 16]; NUM_JOINTS],
-    v0: usize,
-    vp: &[f32],
-    gv: &[f32],
-    gvp: &mut [f32],
-    partial: &mut [f32],
-) {
-    dispatch!(skin_vjp_avx512, skin_vjp_avx2, skin_vjp_generic, (skin, a, v0, vp, gv, gvp, partial))
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,fma")]
-fn skin_vjp_avx512(
-    skin: &SparseWeights,
-    a: &[[f32; 16]; NUM_JOINTS],
-    v0: usize,
-    vp: &[f32],
-    gv: &[f32],
-    gvp: &mut [f32],
-    partial: &mut [f32],
-) {
-    skin_vjp_generic::<true>(skin, a, v0, vp, gv, gvp, partial);
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn skin_vjp_avx2(
-    skin: &SparseWeights,
-    a: &[[f32; 16]; NUM_JOINTS],
-    v0: usize,
-    vp: &[f32],
-    gv: &[f32],
-    gvp: &mut [f32],
-    partial: &mut [f32],
-) {
-    skin_vjp_generic::<true>(skin, a, v0, vp, gv, gvp, partial);
+multiversion! {
+    /// Skinning backward for vertices `v0 ..`: writes d v_posed and the chunk's partial sums
+    /// of d A_k (24 x 12) and d transl (3) into `partial`.
+    fn skin_chunk_vjp(
+        skin: &SparseWeights,
+        a: &[[f32; 16]; NUM_JOINTS],
+        v0: usize,
+        vp: &[f32],
+        gv: &[f32],
+        gvp: &mut [f32],
+        partial: &mut [f32],
+    ) => skin_vjp_generic
 }
 
 #[inline(always)]
