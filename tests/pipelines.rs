@@ -97,7 +97,11 @@ fn adaptation_lowers_the_self_supervised_loss() {
     let dir = temp_dir("adapt");
     let before = run(&pipeline(NET, KPT, "Evaluate"), &dir, "before");
     let after = run(
-        &pipeline(NET, KPT, "Adapt(iterations: 40, learning_rate: 1e-3, pairs_per_batch: 2, batchnorm: Frozen)"),
+        &pipeline(
+            NET,
+            KPT,
+            "Adapt(iterations: 40, learning_rate: 1e-3, pairs_per_batch: 2, batchnorm: Frozen)",
+        ),
         &dir,
         "after",
     );
@@ -167,7 +171,8 @@ fn shipped_pipelines_validate_and_a_broken_edge_is_reported_at_its_position() {
     }
     let file = root.join("selfsup_all.ron");
     let text = std::fs::read_to_string(&file).unwrap();
-    let broken = text.replacen("\"cam.joints2d\", \"keypoints\"", "\"cam.jionts2d\", \"keypoints\"", 1);
+    let broken =
+        text.replacen("\"cam.joints2d\", \"keypoints\"", "\"cam.jionts2d\", \"keypoints\"", 1);
     assert_ne!(broken, text);
     let err = Pipeline::parse(&broken, &file).unwrap_err();
     let offset = broken.find("\"cam.jionts2d\"").unwrap();

@@ -54,9 +54,9 @@ mod validate;
 pub mod writers;
 
 pub use error::{Location, PipelineError};
-pub use ports::{Port, PortType, Signature};
-pub use schema::{NodeKind, NodeSpec, PipelineSpec, Schedule};
 pub use metrics::MethodMetrics;
+pub use ports::{Port, PortType, Signature};
 pub use run::{run_pipeline, RunOptions, RunSummary};
+pub use schema::{NodeKind, NodeSpec, PipelineSpec, Schedule};
 pub use suite::{load_suite, run_suite, Suite};
 pub use validate::{Edge, Pipeline};

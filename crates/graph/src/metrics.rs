@@ -113,6 +113,7 @@ fn rot(r: &[[f64; 3]; 3], x: [f64; 3]) -> [f64; 3] {
 
 /// The rotation minimising `sum |R p_i - t_i|^2` for centred point sets (Horn's quaternion
 /// method: the eigenvector of the largest eigenvalue of a symmetric 4x4 matrix, by Jacobi).
+#[allow(clippy::needless_range_loop)] // Jacobi rotations index rows and columns alike.
 pub fn best_rotation(p: &[[f64; 3]], t: &[[f64; 3]]) -> [[f64; 3]; 3] {
     let mut s = [[0.0f64; 3]; 3];
     for (a, b) in p.iter().zip(t) {
@@ -134,7 +135,11 @@ pub fn best_rotation(p: &[[f64; 3]], t: &[[f64; 3]]) -> [[f64; 3]; 3] {
         row[i] = 1.0;
     }
     for _sweep in 0..50 {
-        let off: f64 = (0..4).flat_map(|i| (0..4).map(move |j| (i, j))).filter(|(i, j)| i != j).map(|(i, j)| n[i][j] * n[i][j]).sum();
+        let off: f64 = (0..4)
+            .flat_map(|i| (0..4).map(move |j| (i, j)))
+            .filter(|(i, j)| i != j)
+            .map(|(i, j)| n[i][j] * n[i][j])
+            .sum();
         if off < 1e-30 {
             break;
         }
@@ -240,8 +245,9 @@ mod tests {
 
     #[test]
     fn procrustes_undoes_a_similarity_exactly() {
-        let p: Vec<[f64; 3]> =
-            (0..24).map(|i| [(i as f64 * 0.37).sin(), (i as f64 * 0.71).cos(), 0.1 * i as f64]).collect();
+        let p: Vec<[f64; 3]> = (0..24)
+            .map(|i| [(i as f64 * 0.37).sin(), (i as f64 * 0.71).cos(), 0.1 * i as f64])
+            .collect();
         let r = rz(0.7);
         let t: Vec<[f64; 3]> = p
             .iter()
@@ -258,9 +264,11 @@ mod tests {
 
     #[test]
     fn alignments_remove_what_they_claim() {
-        let truth: Vec<[f32; 3]> = (0..24).map(|i| [0.01 * i as f32, (i as f32).sin(), 0.0]).collect();
+        let truth: Vec<[f32; 3]> =
+            (0..24).map(|i| [0.01 * i as f32, (i as f32).sin(), 0.0]).collect();
         // A pure translation: every aligned error is 0.
-        let moved: Vec<[f32; 3]> = truth.iter().map(|p| [p[0] + 1.0, p[1] - 2.0, p[2] + 0.5]).collect();
+        let moved: Vec<[f32; 3]> =
+            truth.iter().map(|p| [p[0] + 1.0, p[1] - 2.0, p[2] + 0.5]).collect();
         let e = frame_errors(&moved, &truth, Some(&moved), Some(&truth));
         assert!(e.per_joint_mm < 1e-3 && e.recon_mm < 1e-3 && e.surface_mm < 1e-3);
         // One joint off by 24 mm: MPJPE 1 mm after pelvis alignment (joint 5 moved).

@@ -394,8 +394,10 @@ impl Node for FreeParametersNode {
                 }
             }
             let flat = to_flat(&p);
-            self.frames
-                .insert(s.frame, (flat, AdamState { m: vec![0.0; FLAT], v: vec![0.0; FLAT], t: 0 }));
+            self.frames.insert(
+                s.frame,
+                (flat, AdamState { m: vec![0.0; FLAT], v: vec![0.0; FLAT], t: 0 }),
+            );
         }
         Ok(())
     }
@@ -492,7 +494,8 @@ impl Node for SmplNode {
             }
             pose.extend_from_slice(&p.pose);
         }
-        let out = step.model.forward(&ForwardInput::new(b, &betas, Pose::Body(&pose)), &mut self.ws)?;
+        let out =
+            step.model.forward(&ForwardInput::new(b, &betas, Pose::Body(&pose)), &mut self.ws)?;
         self.batch = b;
         Ok(vec![
             ("vertices", Value::Points3 { per: out.num_vertices, data: to_arrays3(out.vertices) }),
@@ -752,13 +755,16 @@ impl Node for SegmentationLossNode {
         for (i, s) in step.samples.iter().enumerate() {
             let Some(mask) = &s.mask else { continue };
             let key = (s.sequence, s.frame);
-            if !self.targets.contains_key(&key) {
-                self.targets.insert(key, SegmentationTarget::new(mask, factor)?);
-            }
-            let target = &self.targets[&key];
+            let target = match self.targets.entry(key) {
+                std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::hash_map::Entry::Vacant(e) => {
+                    e.insert(SegmentationTarget::new(mask, factor)?)
+                }
+            };
             let r = i * per..(i + 1) * per;
             let sel = vis.map(|(pv, v)| &v[i * pv..(i + 1) * pv]);
-            let v = loss.value_and_grad(target, &pts[r.clone()], sel, &mut self.grad[r], &mut self.ws)?;
+            let v =
+                loss.value_and_grad(target, &pts[r.clone()], sel, &mut self.grad[r], &mut self.ws)?;
             total += v.total;
         }
         if self.targets.len() > 4096 {
@@ -808,7 +814,14 @@ impl Node for MotionLossNode {
             let ra = a * per..(a + 1) * per;
             let rb = b * per..(b + 1) * per;
             let sel = vis.map(|(pv, v)| &v[a * pv..(a + 1) * pv]);
-            let v = MotionLoss.value_and_grad(&pts[ra.clone()], &pts[rb.clone()], sel, flow, &mut ga, &mut gb)?;
+            let v = MotionLoss.value_and_grad(
+                &pts[ra.clone()],
+                &pts[rb.clone()],
+                sel,
+                flow,
+                &mut ga,
+                &mut gb,
+            )?;
             total += v.value;
             used += 1;
             for (d, g) in self.grad[ra].iter_mut().zip(&ga) {

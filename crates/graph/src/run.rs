@@ -96,7 +96,9 @@ impl Graph {
             .filter(|(_, k)| {
                 matches!(
                     k,
-                    NodeKind::SyntheticSequences(_) | NodeKind::SurrealClips(_) | NodeKind::VideoFolder(_)
+                    NodeKind::SyntheticSequences(_)
+                        | NodeKind::SurrealClips(_)
+                        | NodeKind::VideoFolder(_)
                 )
             })
             .map(|(i, _)| i)
@@ -125,21 +127,22 @@ impl Graph {
         let mut nodes: Vec<Box<dyn Node>> = Vec::with_capacity(kinds.len());
         for (i, k) in kinds.iter().enumerate() {
             let node: Box<dyn Node> = match k {
-                NodeKind::SyntheticSequences(_) | NodeKind::SurrealClips(_) | NodeKind::VideoFolder(_) => {
-                    Box::new(PlotNode)
-                }
+                NodeKind::SyntheticSequences(_)
+                | NodeKind::SurrealClips(_)
+                | NodeKind::VideoFolder(_) => Box::new(PlotNode),
                 NodeKind::Regressor(s) => {
                     let ck = s.checkpoint.as_ref().map(|c| resolve_checkpoint(c, out));
-                    Box::new(RegressorNode::new(s, ck, crop, p.spec.seed, &scratch).with_context(|| {
-                        format!("node `{}` (Regressor)", p.order[i])
-                    })?)
+                    Box::new(
+                        RegressorNode::new(s, ck, crop, p.spec.seed, &scratch)
+                            .with_context(|| format!("node `{}` (Regressor)", p.order[i]))?,
+                    )
                 }
                 NodeKind::FreeParameters(s) => Box::new(FreeParametersNode::new(s)),
                 NodeKind::GroundTruth(_) => Box::new(GroundTruthNode),
                 NodeKind::Smpl(_) => Box::new(SmplNode::new()),
-                NodeKind::Camera(c) => Box::new(
-                    CameraNode::new(c).with_context(|| format!("node `{}`", p.order[i]))?,
-                ),
+                NodeKind::Camera(c) => {
+                    Box::new(CameraNode::new(c).with_context(|| format!("node `{}`", p.order[i]))?)
+                }
                 NodeKind::Visibility(_) => Box::new(VisibilityNode),
                 NodeKind::KeypointLoss(s) => Box::new(KeypointLossNode::new(s)),
                 NodeKind::SegmentationLoss(s) => Box::new(SegmentationLossNode::new(s)),
@@ -158,10 +161,8 @@ impl Graph {
             inputs[index[e.to.as_str()]].push((e.to_port, index[e.from.as_str()], e.from_port));
         }
         // Live nodes: losses, sinks, and everything upstream of them.
-        let mut live: Vec<bool> = kinds
-            .iter()
-            .map(|k| k.is_loss() || k.signature().outputs.is_empty())
-            .collect();
+        let mut live: Vec<bool> =
+            kinds.iter().map(|k| k.is_loss() || k.signature().outputs.is_empty()).collect();
         for i in (0..kinds.len()).rev() {
             if live[i] {
                 for &(_, from, _) in &inputs[i] {
@@ -184,7 +185,12 @@ impl Graph {
     }
 
     fn loss_ids(&self) -> Vec<String> {
-        self.ids.iter().zip(&self.kinds).filter(|(_, k)| k.is_loss()).map(|(i, _)| i.clone()).collect()
+        self.ids
+            .iter()
+            .zip(&self.kinds)
+            .filter(|(_, k)| k.is_loss())
+            .map(|(i, _)| i.clone())
+            .collect()
     }
 
     fn begin_sequence(&mut self, frames: &[Sample], seed: u64) -> Result<()> {
@@ -245,7 +251,8 @@ impl Graph {
             }
         }
         if backward {
-            let mut grads: Vec<HashMap<&'static str, Grad>> = (0..n).map(|_| HashMap::new()).collect();
+            let mut grads: Vec<HashMap<&'static str, Grad>> =
+                (0..n).map(|_| HashMap::new()).collect();
             for i in (0..n).rev() {
                 let mine = std::mem::take(&mut grads[i]);
                 if !self.live[i] || (mine.is_empty() && !self.kinds[i].is_loss()) {
@@ -261,7 +268,8 @@ impl Graph {
                     .backward(step, &inputs, &mine)
                     .with_context(|| format!("node `{id}` ({}) backward", self.kinds[i].name()))?;
                 for (port, g) in gin {
-                    let Some(&(_, from, fport)) = self.inputs[i].iter().find(|(to, _, _)| *to == port)
+                    let Some(&(_, from, fport)) =
+                        self.inputs[i].iter().find(|(to, _, _)| *to == port)
                     else {
                         continue;
                     };
@@ -347,10 +355,8 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         NodeKind::SyntheticSequences(s) => s.crop as u32,
         _ => 128,
     };
-    let stream = sources::start(
-        &src_kind,
-        SourceOptions { seed: p.spec.seed, depth: graph.depth, crop },
-    )?;
+    let stream =
+        sources::start(&src_kind, SourceOptions { seed: p.spec.seed, depth: graph.depth, crop })?;
     let n_sequences = match &src_kind {
         NodeKind::SyntheticSequences(s) => s.sequences as u64,
         _ => 1,
@@ -414,8 +420,13 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             if let (true, Ok(text)) = (ck.exists(), std::fs::read_to_string(&state_path)) {
                 if let Ok(s) = serde_json::from_str::<TrainState>(&text) {
                     let reg = regressor_of(&mut graph)?;
-                    reg.load_weights(&ck).with_context(|| format!("resuming from {}", ck.display()))?;
-                    tracing::info!(epochs_done = s.epochs_done, "resuming training from {}", ck.display());
+                    reg.load_weights(&ck)
+                        .with_context(|| format!("resuming from {}", ck.display()))?;
+                    tracing::info!(
+                        epochs_done = s.epochs_done,
+                        "resuming training from {}",
+                        ck.display()
+                    );
                     state = s;
                 }
             }
@@ -424,7 +435,11 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             let pb = progress(opts.progress, (epochs * steps_per_epoch) as u64, "train");
             pb.set_position((state.epochs_done * steps_per_epoch) as u64);
             if state.epochs_done >= *epochs {
-                tracing::info!("training already complete ({} epochs); reusing {}", epochs, ck.display());
+                tracing::info!(
+                    "training already complete ({} epochs); reusing {}",
+                    epochs,
+                    ck.display()
+                );
             }
             for epoch in state.epochs_done..*epochs {
                 let mut order: Vec<usize> = (0..frames.len()).collect();
@@ -509,7 +524,15 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                     record(it, &losses, &mut sinks);
                     pb.inc(1);
                 }
-                evaluate_sequence(&mut graph, &seq, &model, depth, &mut sinks, &mut final_losses, &loss_pos)?;
+                evaluate_sequence(
+                    &mut graph,
+                    &seq,
+                    &model,
+                    depth,
+                    &mut sinks,
+                    &mut final_losses,
+                    &loss_pos,
+                )?;
             }
             pb.finish_and_clear();
         }
@@ -539,7 +562,15 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                     record(it, &losses, &mut sinks);
                     pb.inc(1);
                 }
-                evaluate_sequence(&mut graph, &seq, &model, depth, &mut sinks, &mut final_losses, &loss_pos)?;
+                evaluate_sequence(
+                    &mut graph,
+                    &seq,
+                    &model,
+                    depth,
+                    &mut sinks,
+                    &mut final_losses,
+                    &loss_pos,
+                )?;
             }
             pb.finish_and_clear();
         }
@@ -550,7 +581,15 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 sinks.sequence_names.insert(seq.index, seq.name.clone());
                 let seed = Rng::new(p.spec.seed).fork(seq.index as u64).next_u64();
                 graph.begin_sequence(&seq.frames, seed)?;
-                evaluate_sequence(&mut graph, &seq, &model, depth, &mut sinks, &mut final_losses, &loss_pos)?;
+                evaluate_sequence(
+                    &mut graph,
+                    &seq,
+                    &model,
+                    depth,
+                    &mut sinks,
+                    &mut final_losses,
+                    &loss_pos,
+                )?;
                 pb.inc(1);
             }
             pb.finish_and_clear();
@@ -588,7 +627,10 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             .iter()
             .map(|(s, f, e)| serde_json::json!({"sequence": sinks.sequence_names.get(s), "frame": f, "errors": e}))
             .collect();
-        write_atomic(&out.join("frames.json"), serde_json::to_string_pretty(&frames_json)?.as_bytes())?;
+        write_atomic(
+            &out.join("frames.json"),
+            serde_json::to_string_pretty(&frames_json)?.as_bytes(),
+        )?;
         write_atomic(&out.join("metrics.json"), serde_json::to_string_pretty(&[&m])?.as_bytes())?;
         write_atomic(&out.join("metrics.md"), markdown_table(std::slice::from_ref(&m)).as_bytes())?;
         tracing::info!(
@@ -656,7 +698,8 @@ fn evaluate_sequence(
 ) -> Result<()> {
     sinks.frame_errors.clear();
     for chunk in seq.frames.chunks(EVAL_BATCH) {
-        let pairs: Vec<(usize, usize)> = (0..chunk.len().saturating_sub(1)).map(|t| (t, t + 1)).collect();
+        let pairs: Vec<(usize, usize)> =
+            (0..chunk.len().saturating_sub(1)).map(|t| (t, t + 1)).collect();
         let mut step = Step {
             samples: chunk,
             pairs: &pairs,

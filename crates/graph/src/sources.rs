@@ -192,9 +192,8 @@ fn from_video(
             truth: None,
         });
     }
-    let name = root
-        .file_name()
-        .map_or_else(|| "video".to_string(), |s| s.to_string_lossy().into_owned());
+    let name =
+        root.file_name().map_or_else(|| "video".to_string(), |s| s.to_string_lossy().into_owned());
     Ok(SequenceSamples { name, index: 0, frames })
 }
 

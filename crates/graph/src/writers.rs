@@ -18,7 +18,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     }
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let mut f =
+        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
     f.write_all(bytes).with_context(|| format!("writing {}", tmp.display()))?;
     f.sync_all().ok();
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
@@ -40,11 +41,8 @@ fn npy_bytes(shape: &[u64], data: &[f32]) -> Result<Vec<u8>> {
     use npyz::WriterBuilder;
     let mut bytes = Vec::new();
     {
-        let mut w = npyz::WriteOptions::new()
-            .default_dtype()
-            .shape(shape)
-            .writer(&mut bytes)
-            .begin_nd()?;
+        let mut w =
+            npyz::WriteOptions::new().default_dtype().shape(shape).writer(&mut bytes).begin_nd()?;
         w.extend(data.iter().copied())?;
         w.finish()?;
     }
@@ -74,8 +72,10 @@ pub fn write_npz(path: &Path, arrays: &[(&str, Vec<u64>, Vec<f32>)]) -> Result<(
 /// (smplx rotates about the pelvis: `transl = t + R J0 - J0`), plus `focal_length` (N, in
 /// full-image pixels) and `crop` (N x 3: centre x, centre y, side).
 pub fn write_params(sinks: &SinkState, model: &BodyModel, depth: f32) -> Result<Vec<PathBuf>> {
-    let mut by_seq: std::collections::BTreeMap<usize, Vec<&(usize, usize, Params, mocap_types::Crop)>> =
-        Default::default();
+    let mut by_seq: std::collections::BTreeMap<
+        usize,
+        Vec<&(usize, usize, Params, mocap_types::Crop)>,
+    > = Default::default();
     for rec in &sinks.params {
         by_seq.entry(rec.0).or_default().push(rec);
     }
@@ -84,7 +84,8 @@ pub fn write_params(sinks: &SinkState, model: &BodyModel, depth: f32) -> Result<
     let mut json = serde_json::Map::new();
     for (seq, mut recs) in by_seq {
         recs.sort_by_key(|r| r.1);
-        let name = sinks.sequence_names.get(&seq).cloned().unwrap_or_else(|| format!("seq_{seq:05}"));
+        let name =
+            sinks.sequence_names.get(&seq).cloned().unwrap_or_else(|| format!("seq_{seq:05}"));
         let n = recs.len() as u64;
         let (mut betas, mut body, mut orient, mut transl, mut focal, mut crop) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -137,8 +138,8 @@ fn blend(img: &mut RgbImage, x: i64, y: i64, c: [f32; 3], a: f32) {
         return;
     }
     let p = img.get_pixel_mut(x as u32, y as u32);
-    for k in 0..3 {
-        p.0[k] = (f32::from(p.0[k]) * (1.0 - a) + c[k] * a).clamp(0.0, 255.0) as u8;
+    for (v, ck) in p.0.iter_mut().zip(c) {
+        *v = (f32::from(*v) * (1.0 - a) + ck * a).clamp(0.0, 255.0) as u8;
     }
 }
 
@@ -194,7 +195,10 @@ pub fn overlay(
                 let maxx = (pa[0].max(pb[0]).max(pc[0]).ceil() as i64).min(w as i64 - 1);
                 let miny = pa[1].min(pb[1]).min(pc[1]).floor().max(0.0) as usize;
                 let maxy = (pa[1].max(pb[1]).max(pc[1]).ceil() as i64).min(h as i64 - 1);
-                if maxx < 0 || maxy < 0 || !(pa[0].is_finite() && pb[0].is_finite() && pc[0].is_finite()) {
+                if maxx < 0
+                    || maxy < 0
+                    || !(pa[0].is_finite() && pb[0].is_finite() && pc[0].is_finite())
+                {
                     continue;
                 }
                 let area = (pb[0] - pa[0]) * (pc[1] - pa[1]) - (pb[1] - pa[1]) * (pc[0] - pa[0]);
@@ -222,14 +226,26 @@ pub fn overlay(
             for (k, &s) in shade.iter().enumerate() {
                 if s >= 0.0 {
                     let l = 0.25 + 0.75 * s;
-                    blend(&mut img, (k % w) as i64, (k / w) as i64, [120.0 * l + 60.0, 170.0 * l + 40.0, 255.0 * l], 0.7);
+                    blend(
+                        &mut img,
+                        (k % w) as i64,
+                        (k / w) as i64,
+                        [120.0 * l + 60.0, 170.0 * l + 40.0, 255.0 * l],
+                        0.7,
+                    );
                 }
             }
         }
         None => {
             for p in uv {
                 if p[0].is_finite() && p[1].is_finite() {
-                    blend(&mut img, p[0].round() as i64, p[1].round() as i64, [90.0, 160.0, 255.0], 0.8);
+                    blend(
+                        &mut img,
+                        p[0].round() as i64,
+                        p[1].round() as i64,
+                        [90.0, 160.0, 255.0],
+                        0.8,
+                    );
                 }
             }
         }
@@ -269,8 +285,10 @@ pub fn plot(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> Result
     if finite.is_empty() {
         return Ok(());
     }
-    let (xmin, xmax) = finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
-    let (ymin, ymax) = finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    let (xmin, xmax) =
+        finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (ymin, ymax) =
+        finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
     let pad = ((ymax - ymin) * 0.08).max(1e-6);
     let xmax = if xmax > xmin { xmax } else { xmin + 1.0 };
     if let Some(dir) = path.parent() {
@@ -303,7 +321,9 @@ pub fn plot(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> Result
                 ))
                 .map_err(|e| anyhow::anyhow!("plot: {e}"))?
                 .label(c.label.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
         }
         chart
             .configure_series_labels()

@@ -42,13 +42,16 @@ fn run() -> Result<()> {
     let job = if is_suite(&text) {
         Job::Suite(load_suite(&args.pipeline, &text).map_err(|e| anyhow::anyhow!("{e}"))?)
     } else {
-        Job::One(Box::new(Pipeline::parse(&text, &args.pipeline).map_err(|e| anyhow::anyhow!("{e}"))?))
+        Job::One(Box::new(
+            Pipeline::parse(&text, &args.pipeline).map_err(|e| anyhow::anyhow!("{e}"))?,
+        ))
     };
     if args.check {
         println!("{}: valid", args.pipeline.display());
         return Ok(());
     }
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let log = std::fs::File::create(args.out.join("run.log")).context("creating run.log")?;
     let filter = || {
         tracing_subscriber::EnvFilter::try_from_default_env()
