@@ -182,3 +182,19 @@ fn shipped_pipelines_validate_and_a_broken_edge_is_reported_at_its_position() {
     assert_eq!((loc.line, loc.col), (line, col), "{err}");
     assert!(err.to_string().contains("did you mean `joints2d`"), "{err}");
 }
+
+#[test]
+fn a_run_is_determined_by_its_seed() {
+    let dir = temp_dir("seed");
+    let text = pipeline(
+        NET,
+        &format!("{KPT}\n{SEG}"),
+        "Adapt(iterations: 3, learning_rate: 1e-3, pairs_per_batch: 1)",
+    );
+    let a = run(&text, &dir, "a");
+    let b = run(&text, &dir, "b");
+    assert_eq!(a.losses, b.losses);
+    assert_eq!(a.curves[0].points, b.curves[0].points);
+    let c = run(&text.replace("seed: 5", "seed: 6"), &dir, "c");
+    assert_ne!(a.losses, c.losses);
+}
