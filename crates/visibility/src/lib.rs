@@ -2,7 +2,8 @@
 //!
 //! The camera sits at the origin looking down +z with OpenCV axes (x right, y down); meshes are
 //! given in that camera frame (e.g. `Camera::to_camera` of the camera crate applied to the SMPL
-//! vertices). [`MeshBvh`] holds an obvhs BVH2 (PLOC build) over the triangles; per frame it is
+//! vertices). [`MeshBvh`] holds an obvhs BVH2 (PLOC build, [`BuildQuality`]) over the
+//! triangles with a watertight ray/triangle test for rays from the camera; per frame it is
 //! refitted or rebuilt ([`UpdatePolicy`]). On it:
 //! - [`MeshBvh::facet_visibility`]: the paper's facet visibility (a ray from the camera centre
 //!   through each facet centroid), in a robust, documented form; [`vertex_visibility`] derives

@@ -96,7 +96,9 @@ impl Corners {
 }
 
 /// Quality preset of a BVH build (obvhs's `BvhBuildParams` presets, PLOC based): slower builds
-/// give trees that trace faster.
+/// give trees that trace faster. The default, `Fast`, traced the body's facet rays about 30%
+/// faster than `VeryFast` at a similar build time on this project's machine; since frames are
+/// refitted, the build cost is paid rarely.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BuildQuality {
     /// obvhs `very_fast_build` (PLOC search distance 1, little reinsertion).
@@ -126,7 +128,7 @@ impl BuildQuality {
 /// When to rebuild the BVH and when to refit it for a new pose of the same mesh.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum UpdatePolicy {
-    /// Always rebuild (PLOC, `very_fast_build`).
+    /// Always rebuild (PLOC, with the tree's [`BuildQuality`]).
     Rebuild,
     /// Always refit the existing tree to the new vertex positions (topology unchanged).
     Refit,
@@ -140,7 +142,10 @@ pub enum UpdatePolicy {
 }
 
 impl Default for UpdatePolicy {
-    /// `Auto { max_cost_growth: 1.3 }` (chosen by measurement, see BENCHMARKS.md).
+    /// `Auto { max_cost_growth: 1.3 }`. Chosen by measurement (BENCHMARKS.md): a refit costs
+    /// about 2% of a build, and after 15 frames of walking motion the refitted tree traced only
+    /// about 9% slower than a fresh one (SAH cost +9%), so refitting wins by far between nearby
+    /// frames; the threshold rebuilds after large motion.
     fn default() -> Self {
         UpdatePolicy::Auto { max_cost_growth: 1.3 }
     }
