@@ -152,7 +152,7 @@ fn training_resumes_from_its_checkpoint() {
 fn shipped_pipelines_validate_and_a_broken_edge_is_reported_at_its_position() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines");
     let mut files: Vec<PathBuf> = Vec::new();
-    for d in [root.clone(), root.join("demo")] {
+    for d in [root.clone(), root.join("demo"), root.join("shift")] {
         for e in std::fs::read_dir(&d).unwrap() {
             let p = e.unwrap().path();
             if p.extension().is_some_and(|x| x == "ron") {
