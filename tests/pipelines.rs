@@ -198,3 +198,17 @@ fn a_run_is_determined_by_its_seed() {
     let c = run(&text.replace("seed: 5", "seed: 6"), &dir, "c");
     assert_ne!(a.losses, c.losses);
 }
+
+#[test]
+fn a_diverging_run_stops_and_names_the_node() {
+    let dir = temp_dir("nan");
+    let file = dir.join("diverge.ron");
+    // A learning rate this large sends the network's weights, and so its outputs, to infinity.
+    let adapt = "Adapt(iterations: 5, learning_rate: 1e30, pairs_per_batch: 1)";
+    std::fs::write(&file, pipeline(NET, KPT, adapt)).unwrap();
+    let p = Pipeline::load(&file).unwrap();
+    let err = run_pipeline(&p, &dir.join("diverge"), &RunOptions::default()).unwrap_err();
+    let text = format!("{err:#}");
+    assert!(text.contains("node `") && text.contains("non-finite"), "{text}");
+    assert!(!dir.join("diverge").join("metrics.json").exists());
+}
