@@ -47,7 +47,7 @@ impl ModelData {
             message,
         };
         let n = self.v_template.len();
-        if n == 0 || n % 3 != 0 {
+        if n == 0 || !n.is_multiple_of(3) {
             return Err(bad("v_template", format!("expected V x 3 values with V > 0, got {n}")));
         }
         let v = n / 3;
@@ -82,7 +82,10 @@ impl ModelData {
             return Err(bad("f", format!("face {i} = {f:?} indexes past the {v} vertices")));
         }
         if self.parents[0] != -1 {
-            return Err(bad("kintree_table", format!("root parent must be -1, got {}", self.parents[0])));
+            return Err(bad(
+                "kintree_table",
+                format!("root parent must be -1, got {}", self.parents[0]),
+            ));
         }
         for (k, &p) in self.parents.iter().enumerate().skip(1) {
             if p < 0 || p as usize >= k {

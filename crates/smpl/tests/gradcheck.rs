@@ -2,6 +2,8 @@
 //! SPEC.md, the gradient against central finite differences of that implementation (and of the
 //! f32 forward itself), and typed errors on bad inputs.
 
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)] // index-style reference maths
+
 use mocap_smpl::{BodyModel, ForwardInput, ModelData, Pose, SmplError, Workspace, SMPL_PARENTS};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};

@@ -1,5 +1,7 @@
 //! The forward pass and its gradient against smplx's own float64 outputs (`tests/data`).
 
+#![allow(clippy::unwrap_used)]
+
 use std::path::PathBuf;
 
 use mocap_smpl::{BodyModel, ForwardInput, Pose, Workspace, SMPLH_EXTRA_VERTEX_IDS};

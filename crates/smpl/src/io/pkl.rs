@@ -270,7 +270,7 @@ impl<'a> Machine<'a> {
     }
 
     fn set_items(&mut self, op: &str, flat: Vec<Value>) -> PResult<()> {
-        if flat.len() % 2 != 0 {
+        if !flat.len().is_multiple_of(2) {
             return Err(format!("{op} at byte {}: odd number of keys and values", self.pos));
         }
         let t = self.target(op)?;
