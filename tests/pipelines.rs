@@ -212,3 +212,37 @@ fn a_diverging_run_stops_and_names_the_node() {
     assert!(text.contains("node `") && text.contains("non-finite"), "{text}");
     assert!(!dir.join("diverge").join("metrics.json").exists());
 }
+
+#[test]
+fn a_video_folder_runs_through_the_self_supervised_losses() {
+    use mocap::data::generate::{write_sequence, Generator, GeneratorConfig, Preset};
+    let dir = temp_dir("video");
+    let mut cfg = GeneratorConfig::preset(Preset::SurrealTest).without_noise();
+    cfg.num_frames = 3;
+    let gen = Generator::new(mocap::smpl::BodyModel::builtin(), cfg).unwrap();
+    let seq = gen.sequence(3, 0).unwrap();
+    let folder = dir.join("clip");
+    write_sequence(&folder, &seq).unwrap();
+    let text = format!(
+        r#"Pipeline(
+    nodes: {{
+        "data": (kind: VideoFolder(root: "{}")),
+        "net": (kind: Regressor(preset: Tiny), inputs: {{ "image": "data.crop" }}),
+        "body": (kind: Smpl(), inputs: {{ "params": "net.params" }}),
+        "cam": (kind: Camera(), inputs: {{
+            "params": "net.params", "vertices": "body.vertices", "joints": "body.joints",
+        }}),
+        "vis": (kind: Visibility(), inputs: {{ "vertices_cam": "cam.vertices_cam" }}),
+{KPT}
+{SEG}
+{MOTION}
+    }},
+    schedule: Adapt(iterations: 2, learning_rate: 1e-4, pairs_per_batch: 1),
+)"#,
+        folder.display()
+    );
+    let s = run(&text, &dir, "video");
+    assert_eq!(loss_ids(&s), ["kpt", "motion", "seg"]);
+    assert!(s.losses.iter().all(|(_, v)| v.is_finite() && *v > 0.0), "{:?}", s.losses);
+    assert!(s.metrics.is_none(), "a video folder has no ground truth");
+}
