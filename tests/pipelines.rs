@@ -1,5 +1,8 @@
 //! End-to-end tests of whole pipelines on tiny sizes (tiny network, 32 px crops, a few frames).
 
+// Helpers outside #[test] functions unwrap too: a failure there is a test failure.
+#![allow(clippy::unwrap_used)]
+
 use mocap::graph::{run_pipeline, Pipeline, RunOptions, RunSummary};
 use std::path::{Path, PathBuf};
 
