@@ -43,6 +43,9 @@ pub const EXTRA_KEYPOINT_NAMES: [&str; 21] = [
     "right_pinky",
 ];
 
+/// Pose-feature rows per joint (one 3 x 3 rotation minus identity): the zero-skipping group.
+const POSE_ROWS_PER_JOINT: usize = 9;
+
 /// Identity of a prepared model, so a [`crate::Workspace`] can tell which model filled it.
 static NEXT_MODEL_ID: AtomicU64 = AtomicU64::new(1);
 
@@ -71,8 +74,9 @@ pub struct BodyModel {
     pub(crate) nv: usize,
     pub(crate) nb: usize,
     /// `(NB + 207) x 3V`: row `l < NB` is shape direction `l`, row `NB + p` is pose blend
-    /// shape `p`; column `3v + c`. Stored packed in column tiles (see `blend::pack`).
-    pub(crate) blend: Vec<f32>,
+    /// shape `p`; column `3v + c`. Stored packed in column tiles, without the pose row
+    /// groups that are exactly zero in a tile (see `blend::pack`).
+    pub(crate) blend: crate::blend::Packed,
     /// Rest joints of the template, `24 x 3` (f64: regressed once in double precision).
     pub(crate) j_template: [f64; 3 * NUM_JOINTS],
     /// Rest-joint shape directions, `72 x NB` row-major: `J = j_template + j_shapedirs * betas`.
@@ -105,7 +109,10 @@ impl BodyModel {
             let (col, row) = (i / NUM_POSE_BLEND, i % NUM_POSE_BLEND);
             blend[(nb + row) * n3 + col] = p;
         }
-        let blend = crate::blend::pack(nx, n3, &blend);
+        // Pose correctives are often localised near their joint: drop, per column tile, each
+        // joint's 9 pose rows where they are exactly zero (exact: see `blend`). The NB shape
+        // rows are always kept.
+        let blend = crate::blend::pack(nx, n3, &blend, nb, POSE_ROWS_PER_JOINT);
 
         let mut j_template = [0.0f64; 3 * NUM_JOINTS];
         let mut j_shapedirs = vec![0.0f64; 3 * NUM_JOINTS * nb];
