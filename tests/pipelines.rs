@@ -249,3 +249,30 @@ fn a_video_folder_runs_through_the_self_supervised_losses() {
     assert!(s.losses.iter().all(|(_, v)| v.is_finite() && *v > 0.0), "{:?}", s.losses);
     assert!(s.metrics.is_none(), "a video folder has no ground truth");
 }
+
+#[test]
+fn surreal_clips_run_through_the_self_supervised_losses() {
+    let dir = temp_dir("surreal");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/data/tests/data/surreal");
+    let text = format!(
+        r#"Pipeline(
+    nodes: {{
+        "data": (kind: SurrealClips(root: "{}", max_frames: 3)),
+        "net": (kind: Regressor(preset: Tiny), inputs: {{ "image": "data.crop" }}),
+        "body": (kind: Smpl(), inputs: {{ "params": "net.params" }}),
+        "cam": (kind: Camera(), inputs: {{
+            "params": "net.params", "vertices": "body.vertices", "joints": "body.joints",
+        }}),
+        "vis": (kind: Visibility(), inputs: {{ "vertices_cam": "cam.vertices_cam" }}),
+{KPT}
+{SEG}
+{MOTION}
+    }},
+    schedule: Adapt(iterations: 2, learning_rate: 1e-4, pairs_per_batch: 1),
+)"#,
+        root.display()
+    );
+    let s = run(&text, &dir, "surreal");
+    assert_eq!(loss_ids(&s), ["kpt", "motion", "seg"]);
+    assert!(s.losses.iter().all(|(_, v)| v.is_finite() && *v > 0.0), "{:?}", s.losses);
+}

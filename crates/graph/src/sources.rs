@@ -81,12 +81,21 @@ pub fn start(kind: &NodeKind, opts: SourceOptions) -> Result<SequenceStream> {
                 .context("starting the source thread")?;
         }
         NodeKind::SurrealClips(s) => {
-            return Err(anyhow!(
-                "SurrealClips ({}): the runner does not read SURREAL clips yet; convert them with \
-                 mocap-data's loader into a video folder (frames, keypoints, masks, flow) and use \
-                 a VideoFolder node",
-                s.root.display()
-            ));
+            let clips = surreal_clips(&s.root)?;
+            let max = s.max_frames;
+            let size = opts.crop;
+            std::thread::Builder::new()
+                .name("source".into())
+                .spawn(move || {
+                    for (i, info) in clips.iter().enumerate() {
+                        let _span = tracing::info_span!("source", clip = i).entered();
+                        let r = from_surreal(info, i, max, size);
+                        if tx.send(r).is_err() {
+                            return;
+                        }
+                    }
+                })
+                .context("starting the source thread")?;
         }
         other => return Err(anyhow!("`{}` is not a source", other.name())),
     }
@@ -149,18 +158,75 @@ pub fn keypoints_in_crop(kp: &Keypoints2d, crop: &Crop) -> Keypoints2d {
     Keypoints2d::new(pts, kp.confidences().to_vec()).unwrap_or_else(|_| kp.clone())
 }
 
+/// One frame of evidence from disk: RGB, SMPL-order keypoints, mask, flow to the next frame.
+type DiskFrame =
+    (image::RgbImage, Keypoints2d, Option<mocap_types::Mask>, Option<mocap_types::FlowField>);
+
 fn from_video(
     folder: &mocap_data::video::VideoFolder,
     root: &std::path::Path,
     size: u32,
 ) -> Result<SequenceSamples> {
-    let mut frames = Vec::with_capacity(folder.len());
+    let mut disk = Vec::with_capacity(folder.len());
     for i in 0..folder.len() {
         let rgb = folder.frame(i)?;
         let keypoints = match folder.keypoints(i)? {
             Some((kp, layout)) => openpose_to_smpl(&kp, layout),
             None => Keypoints2d::new(vec![[0.0; 2]; 24], vec![0.0; 24])?,
         };
+        let mask = folder.mask(i).ok();
+        let flow = if i + 1 < folder.len() { folder.flow(i).ok() } else { None };
+        disk.push((rgb, keypoints, mask, flow));
+    }
+    let name =
+        root.file_name().map_or_else(|| "video".to_string(), |s| s.to_string_lossy().into_owned());
+    from_disk(name, 0, disk, size)
+}
+
+/// The `*_info.mat` files of a folder, sorted.
+fn surreal_clips(root: &std::path::Path) -> Result<Vec<PathBuf>> {
+    let rd = std::fs::read_dir(root).with_context(|| format!("listing {}", root.display()))?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.to_string_lossy().ends_with("_info.mat"))
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        return Err(anyhow!("{}: no SURREAL clips (*_info.mat)", root.display()));
+    }
+    Ok(v)
+}
+
+/// A SURREAL clip's evidence (frames, joints as keypoints, masks from the part labels, flow).
+/// Its ground truth is not converted to the paper's parameters yet: no metrics.
+fn from_surreal(
+    info: &std::path::Path,
+    index: usize,
+    max: Option<usize>,
+    size: u32,
+) -> Result<SequenceSamples> {
+    let clip = mocap_data::surreal::SurrealClip::open(info)?;
+    let n = max.map_or(clip.num_frames(), |m| m.min(clip.num_frames()));
+    let mut disk = Vec::with_capacity(n);
+    for t in 0..n {
+        let f = clip.frame(t)?;
+        let rgb = f.rgb.ok_or_else(|| {
+            anyhow!("{}: no frames folder (extract the .mp4 into {}/)", info.display(), clip.name)
+        })?;
+        let flow = if t + 1 < n { f.flow } else { None };
+        disk.push((rgb, f.keypoints, f.mask, flow));
+    }
+    from_disk(clip.name.clone(), index, disk, size)
+}
+
+fn from_disk(
+    name: String,
+    index: usize,
+    disk: Vec<DiskFrame>,
+    size: u32,
+) -> Result<SequenceSamples> {
+    let mut frames = Vec::with_capacity(disk.len());
+    for (i, (rgb, keypoints, mask, flow)) in disk.into_iter().enumerate() {
         let confident: Vec<[f32; 2]> = keypoints
             .points()
             .iter()
@@ -178,23 +244,19 @@ fn from_video(
         };
         let crop_rgb = mocap_data::generate::resample_crop(&rgb, &crop);
         let input = network_input(&crop_rgb, &keypoints_in_crop(&keypoints, &crop));
-        let mask = folder.mask(i).ok().map(Arc::new);
-        let flow = if i + 1 < folder.len() { folder.flow(i).ok().map(Arc::new) } else { None };
         frames.push(Sample {
-            sequence: 0,
+            sequence: index,
             frame: i,
             crop,
             input: Arc::new(input),
             keypoints,
-            mask,
-            flow,
+            mask: mask.map(Arc::new),
+            flow: flow.map(Arc::new),
             rgb: Some(Arc::new(rgb)),
             truth: None,
         });
     }
-    let name =
-        root.file_name().map_or_else(|| "video".to_string(), |s| s.to_string_lossy().into_owned());
-    Ok(SequenceSamples { name, index: 0, frames })
+    Ok(SequenceSamples { name, index, frames })
 }
 
 /// Where a source reads from, for logs.
