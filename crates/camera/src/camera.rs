@@ -392,7 +392,7 @@ fn check_len(argument: &'static str, expected: usize, got: usize) -> Result<()> 
 }
 
 fn num_points(xyz: &[f32]) -> Result<usize> {
-    if xyz.len() % 3 != 0 {
+    if !xyz.len().is_multiple_of(3) {
         return Err(CameraError::NotMultiple { argument: "xyz", len: xyz.len(), stride: 3 });
     }
     Ok(xyz.len() / 3)

@@ -281,7 +281,7 @@ pub fn parse_openpose(text: &str, path: &Path) -> Result<Option<(Keypoints2d, Op
                 })
             })
             .collect::<Result<_>>()?;
-        if nums.len() % 3 != 0 {
+        if !nums.len().is_multiple_of(3) {
             return Err(DataError::field(
                 path,
                 &field,

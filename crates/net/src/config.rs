@@ -207,7 +207,7 @@ impl NetConfig {
         if self.input.channels() == 0 {
             return bad("input", "no input channels (rgb = false, heatmaps = 0)".into());
         }
-        if self.input.size == 0 || self.input.size % 32 != 0 {
+        if self.input.size == 0 || !self.input.size.is_multiple_of(32) {
             return bad(
                 "input.size",
                 format!(

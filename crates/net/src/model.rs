@@ -498,7 +498,7 @@ impl Regressor {
     /// Checks the image slice and converts it to an NHWC tensor.
     fn input(&self, images: &[f32]) -> Result<(usize, Vec<f32>), NetError> {
         let n = self.cfg.input.sample_len();
-        if images.is_empty() || images.len() % n != 0 {
+        if images.is_empty() || !images.len().is_multiple_of(n) {
             return Err(NetError::InputLength { got: images.len(), sample_len: n });
         }
         if let Some(i) = images.iter().position(|v| !v.is_finite()) {
