@@ -16,3 +16,8 @@ pub use mocap_net as net;
 pub use mocap_smpl as smpl;
 pub use mocap_types as types;
 pub use mocap_visibility as visibility;
+
+/// The README's Rust examples, compiled and run as doctests so they stay true.
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;
