@@ -18,6 +18,7 @@ use mocap_data::rng::Rng;
 use mocap_net::{AdamConfig, BnMode};
 use mocap_smpl::BodyModel;
 use serde::{Deserialize, Serialize};
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -485,13 +486,27 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             }
             pb.finish_and_clear();
         }
-        Schedule::Adapt { iterations, learning_rate, pairs_per_batch, batchnorm } => {
-            let adam = AdamConfig { lr: *learning_rate, ..AdamConfig::default() };
-            let bn = match batchnorm {
-                crate::schema::BatchNormMode::Frozen => BnMode::Frozen,
-                crate::schema::BatchNormMode::Batch => BnMode::BatchStats,
+        Schedule::Adapt { .. } | Schedule::Optimize { .. } => {
+            // Adapt fits the network on random consecutive frame pairs; Optimize fits the free
+            // parameters on every frame of the sequence. Both then evaluate every frame.
+            let (iterations, learning_rate, mode, bn, pairs_per_batch, label) = match &p
+                .spec
+                .schedule
+            {
+                Schedule::Adapt { iterations, learning_rate, pairs_per_batch, batchnorm } => {
+                    let bn = match batchnorm {
+                        crate::schema::BatchNormMode::Frozen => BnMode::Frozen,
+                        crate::schema::BatchNormMode::Batch => BnMode::BatchStats,
+                    };
+                    (*iterations, *learning_rate, Mode::Adapt, bn, Some(*pairs_per_batch), "adapt")
+                }
+                Schedule::Optimize { iterations, learning_rate } => {
+                    (*iterations, *learning_rate, Mode::Optimize, BnMode::Frozen, None, "optimize")
+                }
+                _ => unreachable!("matched Adapt or Optimize above"),
             };
-            let pb = progress(opts.progress, n_sequences * *iterations as u64, "adapt");
+            let adam = AdamConfig { lr: learning_rate, ..AdamConfig::default() };
+            let pb = progress(opts.progress, n_sequences * iterations as u64, label);
             for seq in stream.iter() {
                 let seq = seq?;
                 sinks.sequence_names.insert(seq.index, seq.name.clone());
@@ -500,60 +515,33 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 graph.begin_sequence(&seq.frames, seed)?;
                 let mut rng = Rng::new(seed);
                 let t_max = seq.frames.len().saturating_sub(1).max(1);
-                for it in 0..*iterations {
-                    let mut samples = Vec::with_capacity(2 * pairs_per_batch);
-                    let mut pairs = Vec::with_capacity(*pairs_per_batch);
-                    for _ in 0..*pairs_per_batch {
-                        let t = rng.below(t_max).min(seq.frames.len() - 1);
-                        let t1 = (t + 1).min(seq.frames.len() - 1);
-                        pairs.push((samples.len(), samples.len() + 1));
-                        samples.push(seq.frames[t].clone());
-                        samples.push(seq.frames[t1].clone());
-                    }
+                let all_pairs: Vec<(usize, usize)> =
+                    (0..seq.frames.len().saturating_sub(1)).map(|t| (t, t + 1)).collect();
+                for it in 0..iterations {
+                    let (samples, pairs) = match pairs_per_batch {
+                        Some(k) => {
+                            let mut samples = Vec::with_capacity(2 * k);
+                            let mut pairs = Vec::with_capacity(k);
+                            for _ in 0..k {
+                                let t = rng.below(t_max).min(seq.frames.len() - 1);
+                                let t1 = (t + 1).min(seq.frames.len() - 1);
+                                pairs.push((samples.len(), samples.len() + 1));
+                                samples.push(seq.frames[t].clone());
+                                samples.push(seq.frames[t1].clone());
+                            }
+                            (Cow::Owned(samples), Cow::Owned(pairs))
+                        }
+                        None => (
+                            Cow::Borrowed(seq.frames.as_slice()),
+                            Cow::Borrowed(all_pairs.as_slice()),
+                        ),
+                    };
                     let mut step = Step {
                         samples: &samples,
                         pairs: &pairs,
-                        mode: Mode::Adapt,
+                        mode,
                         adam,
                         bn,
-                        model: &model,
-                        depth,
-                        sinks: &mut sinks,
-                    };
-                    let losses = graph.step(&mut step, true)?;
-                    record(it, &losses, &mut sinks);
-                    pb.inc(1);
-                }
-                evaluate_sequence(
-                    &mut graph,
-                    &seq,
-                    &model,
-                    depth,
-                    &mut sinks,
-                    &mut final_losses,
-                    &loss_pos,
-                )?;
-            }
-            pb.finish_and_clear();
-        }
-        Schedule::Optimize { iterations, learning_rate } => {
-            let adam = AdamConfig { lr: *learning_rate, ..AdamConfig::default() };
-            let pb = progress(opts.progress, n_sequences * *iterations as u64, "optimize");
-            for seq in stream.iter() {
-                let seq = seq?;
-                sinks.sequence_names.insert(seq.index, seq.name.clone());
-                let _span = tracing::info_span!("sequence", name = seq.name.as_str()).entered();
-                let seed = Rng::new(p.spec.seed).fork(seq.index as u64).next_u64();
-                graph.begin_sequence(&seq.frames, seed)?;
-                let pairs: Vec<(usize, usize)> =
-                    (0..seq.frames.len().saturating_sub(1)).map(|t| (t, t + 1)).collect();
-                for it in 0..*iterations {
-                    let mut step = Step {
-                        samples: &seq.frames,
-                        pairs: &pairs,
-                        mode: Mode::Optimize,
-                        adam,
-                        bn: BnMode::Frozen,
                         model: &model,
                         depth,
                         sinks: &mut sinks,
