@@ -35,11 +35,15 @@
 pub mod brute;
 mod error;
 mod mesh;
+mod packet;
 mod render;
 pub mod shapes;
 mod visibility;
 
 pub use error::{Result, VisibilityError};
 pub use mesh::{BuildQuality, MeshBvh, UpdatePolicy, NO_FACE};
+pub use packet::simd_name;
 pub use render::{Intrinsics, Render};
-pub use visibility::{vertex_visibility, visibility_batch, BatchOptions, Visibility, DEFAULT_EPS};
+pub use visibility::{
+    vertex_visibility, visibility_batch, BatchOptions, Traversal, Visibility, DEFAULT_EPS,
+};

@@ -10,6 +10,7 @@ use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
 
 use crate::error::{Result, VisibilityError};
+use crate::packet::Flat;
 
 /// Face id of background pixels and of rays that hit nothing.
 pub const NO_FACE: u32 = u32::MAX;
@@ -26,27 +27,41 @@ pub const NO_FACE: u32 = u32::MAX;
 /// cracks between neighbouring facets. The distance uses the plane normal from the short edges
 /// (not the sum of the long cross products, which cancels badly for small, distant triangles).
 #[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
 pub(crate) struct Tri {
-    pub na: Vec3A,
-    pub nb: Vec3A,
-    pub nc: Vec3A,
-    pub n: Vec3A,
+    pub na: [f32; 3],
+    pub nb: [f32; 3],
+    pub nc: [f32; 3],
+    pub n: [f32; 3],
     pub det: f32,
+}
+
+/// `d . v` evaluated as `(x + y) + z` (the order of glam's SSE2 `Vec3A::dot` and of the packet
+/// kernels in `packet.rs`, so all paths round identically).
+#[inline(always)]
+fn dot3(d: Vec3A, v: &[f32; 3]) -> f32 {
+    (d.x * v[0] + d.y * v[1]) + d.z * v[2]
 }
 
 impl Tri {
     pub fn new(a: Vec3A, b: Vec3A, c: Vec3A) -> Self {
         let n = (b - a).cross(c - a);
-        Self { na: b.cross(c), nb: c.cross(a), nc: a.cross(b), n, det: n.dot(a) }
+        Self {
+            na: b.cross(c).to_array(),
+            nb: c.cross(a).to_array(),
+            nc: a.cross(b).to_array(),
+            n: n.to_array(),
+            det: n.dot(a),
+        }
     }
 
     /// `(t, [wa, wb, wc])` of the hit of the ray `t d`, `t` in `[tmin, tmax]`.
     #[inline(always)]
     pub fn intersect_w(&self, d: Vec3A, tmin: f32, tmax: f32) -> Option<(f32, [f32; 3])> {
-        let (wa, wb, wc) = (d.dot(self.na), d.dot(self.nb), d.dot(self.nc));
+        let (wa, wb, wc) = (dot3(d, &self.na), dot3(d, &self.nb), dot3(d, &self.nc));
         let pos = wa >= 0.0 && wb >= 0.0 && wc >= 0.0;
         let neg = wa <= 0.0 && wb <= 0.0 && wc <= 0.0;
-        let den = d.dot(self.n);
+        let den = dot3(d, &self.n);
         if !(pos || neg) || den == 0.0 {
             return None;
         }
@@ -63,10 +78,10 @@ impl Tri {
     #[inline(always)]
     pub fn intersect(&self, ray: &Ray) -> f32 {
         let d = ray.direction;
-        let (wa, wb, wc) = (d.dot(self.na), d.dot(self.nb), d.dot(self.nc));
+        let (wa, wb, wc) = (dot3(d, &self.na), dot3(d, &self.nb), dot3(d, &self.nc));
         let pos = wa >= 0.0 && wb >= 0.0 && wc >= 0.0;
         let neg = wa <= 0.0 && wb <= 0.0 && wc <= 0.0;
-        let den = d.dot(self.n);
+        let den = dot3(d, &self.n);
         if (pos || neg) && den != 0.0 {
             let t = self.det / den;
             if t >= ray.tmin && t <= ray.tmax {
@@ -165,6 +180,12 @@ pub struct MeshBvh {
     pub(crate) slot_face: Vec<u32>,
     pub(crate) faces: Vec<[u32; 3]>,
     pub(crate) num_vertices: usize,
+    /// The same tree in this crate's flat layout, for the packet traversal.
+    pub(crate) flat: Flat,
+    /// BVH slots in packet order (Morton order of the facet-ray directions at the last build).
+    pub(crate) ray_order: Vec<u32>,
+    /// `slot_face[ray_order[k]]`.
+    pub(crate) ray_order_face: Vec<u32>,
     quality: BuildQuality,
     built_cost: f32,
     rebuilds: usize,
@@ -228,6 +249,9 @@ impl MeshBvh {
             slot_face: Vec::new(),
             faces: faces.to_vec(),
             num_vertices: vertices.len(),
+            flat: Flat::default(),
+            ray_order: Vec::new(),
+            ray_order_face: Vec::new(),
             quality,
             built_cost: 0.0,
             rebuilds: 0,
@@ -259,6 +283,9 @@ impl MeshBvh {
             self.tris.clear();
             self.corners.clear();
             self.slot_face.clear();
+            self.flat = Flat::default();
+            self.ray_order.clear();
+            self.ray_order_face.clear();
             return;
         }
         let tris: Vec<Triangle> = self
@@ -280,6 +307,11 @@ impl MeshBvh {
         }));
         self.tris.clear();
         self.tris.extend(self.corners.iter().map(|c| Tri::new(c.0[0], c.0[1], c.0[2])));
+        self.flat = Flat::from_bvh2(&bvh);
+        self.flat.refit(&self.corners);
+        self.ray_order = direction_order(&self.corners);
+        self.ray_order_face.clear();
+        self.ray_order_face.extend(self.ray_order.iter().map(|&s| self.slot_face[s as usize]));
         self.bvh = Some(bvh);
         self.built_cost = self.cost();
     }
@@ -354,6 +386,7 @@ impl MeshBvh {
             }
         }
         bvh.refit_all();
+        self.flat.refit(&self.corners);
     }
 
     /// The closest hit of the ray `t dir` from the camera centre (the origin), `t` in
@@ -406,4 +439,33 @@ impl MeshBvh {
             found
         }
     }
+}
+
+/// Spreads the low 10 bits of `x` to every third bit.
+fn spread3(x: u32) -> u64 {
+    let mut x = (x & 0x3ff) as u64;
+    x = (x | (x << 16)) & 0x0300_00ff;
+    x = (x | (x << 8)) & 0x0300_f00f;
+    x = (x | (x << 4)) & 0x030c_30c3;
+    (x | (x << 2)) & 0x0924_9249
+}
+
+/// BVH slots sorted by the Morton code of their facet ray's unit direction (camera centre to
+/// centroid), so that consecutive rays, traced as one packet, point almost the same way.
+pub(crate) fn direction_order(corners: &[Corners]) -> Vec<u32> {
+    if std::env::var("MOCAP_VIS_ORDER").is_ok_and(|v| v == "slot") {
+        return (0..corners.len() as u32).collect();
+    }
+    let mut keys: Vec<u64> = corners
+        .iter()
+        .enumerate()
+        .map(|(s, c)| {
+            let d = c.centroid().normalize_or_zero();
+            let q = |x: f32| ((x + 1.0) * 511.5).clamp(0.0, 1023.0) as u32;
+            let code = spread3(q(d.x)) | (spread3(q(d.y)) << 1) | (spread3(q(d.z)) << 2);
+            (code << 32) | s as u64
+        })
+        .collect();
+    keys.sort_unstable();
+    keys.into_iter().map(|k| k as u32).collect()
 }

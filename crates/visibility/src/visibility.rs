@@ -9,8 +9,21 @@ use crate::mesh::{check_faces, MeshBvh, UpdatePolicy};
 /// The default relative tolerance of the visibility rule (see [`MeshBvh::facet_visibility`]).
 pub const DEFAULT_EPS: f32 = 1e-5;
 
-/// Rays per parallel task inside one frame.
+/// Rays per parallel task inside one frame (a multiple of the packet width).
 const RAYS_PER_TASK: usize = 2048;
+
+/// How the facet rays are traced (the answers are the same; see [`MeshBvh::facet_visibility`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Traversal {
+    /// Packets of 16 rays with neighbouring directions through this crate's flat BVH2 layout,
+    /// SIMD box and triangle tests (AVX-512, AVX2 or baseline, chosen at run time); the fast
+    /// path and the default.
+    #[default]
+    Packet,
+    /// One ray at a time through obvhs's BVH2 traversal (`ray_traverse_miss`) with a
+    /// last-occluder cache: the reference the packets are checked against.
+    SingleRay,
+}
 
 pub(crate) fn check_eps(eps: f32) -> Result<()> {
     if !(eps.is_finite() && (0.0..1.0).contains(&eps)) {
@@ -46,9 +59,60 @@ impl MeshBvh {
     /// is geometric, not limited to the image frustum). Rays run in BVH order (spatially
     /// coherent) and in parallel (rayon) over chunks of facets.
     pub fn facet_visibility(&self, eps: f32, out: &mut [bool]) -> Result<()> {
+        self.facet_visibility_with(eps, Traversal::Packet, true, out)
+    }
+
+    /// [`MeshBvh::facet_visibility`] with a chosen traversal, on rayon's threads (`parallel`)
+    /// or on the calling thread only.
+    pub fn facet_visibility_with(
+        &self,
+        eps: f32,
+        traversal: Traversal,
+        parallel: bool,
+        out: &mut [bool],
+    ) -> Result<()> {
         self.check_out(out.len())?;
         check_eps(eps)?;
         let tmax = 1.0 - eps;
+        match traversal {
+            Traversal::Packet => self.packet_visibility(tmax, parallel, out),
+            Traversal::SingleRay if parallel => self.single_ray_visibility(tmax, out),
+            Traversal::SingleRay => {
+                let mut last = u32::MAX;
+                for slot in 0..self.tris.len() {
+                    out[self.slot_face[slot] as usize] = self.slot_visible(slot, tmax, &mut last);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn packet_visibility(&self, tmax: f32, parallel: bool, out: &mut [bool]) {
+        let mut by_order = vec![false; self.tris.len()];
+        let (nodes, tris, corners) = (&self.flat.nodes, &self.tris, &self.corners);
+        if parallel {
+            by_order
+                .par_chunks_mut(RAYS_PER_TASK)
+                .zip(self.ray_order.par_chunks(RAYS_PER_TASK))
+                .for_each(|(o, ord)| {
+                    crate::packet::occlusion_chunk(nodes, tris, corners, ord, tmax, o)
+                });
+        } else {
+            crate::packet::occlusion_chunk(
+                nodes,
+                tris,
+                corners,
+                &self.ray_order,
+                tmax,
+                &mut by_order,
+            );
+        }
+        for (&f, &v) in self.ray_order_face.iter().zip(&by_order) {
+            out[f as usize] = v;
+        }
+    }
+
+    fn single_ray_visibility(&self, tmax: f32, out: &mut [bool]) {
         let mut by_slot = vec![false; self.tris.len()];
         by_slot.par_chunks_mut(RAYS_PER_TASK).enumerate().for_each(|(k, chunk)| {
             let base = k * RAYS_PER_TASK;
@@ -60,20 +124,12 @@ impl MeshBvh {
         for (slot, &v) in by_slot.iter().enumerate() {
             out[self.slot_face[slot] as usize] = v;
         }
-        Ok(())
     }
 
     /// [`MeshBvh::facet_visibility`] on the calling thread only (no rayon), for callers that
     /// already parallelise over frames.
     pub fn facet_visibility_serial(&self, eps: f32, out: &mut [bool]) -> Result<()> {
-        self.check_out(out.len())?;
-        check_eps(eps)?;
-        let tmax = 1.0 - eps;
-        let mut last = u32::MAX;
-        for slot in 0..self.tris.len() {
-            out[self.slot_face[slot] as usize] = self.slot_visible(slot, tmax, &mut last);
-        }
-        Ok(())
+        self.facet_visibility_with(eps, Traversal::Packet, false, out)
     }
 
     fn check_out(&self, len: usize) -> Result<()> {

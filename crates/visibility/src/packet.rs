@@ -1,0 +1,458 @@
+//! The fast traversal: a flat BVH2 layout converted from obvhs's tree, refitted by this crate,
+//! traced by packets of [`W`] rays from the camera centre with SIMD box and triangle tests.
+//!
+//! - **Layout.** A node holds the boxes of its two children (SoA, 64 bytes: one cache line) and
+//!   their references (an inner node's index, or a leaf's range of BVH slots). Nodes are stored
+//!   parents before children, so a refit is one reverse pass.
+//! - **Origin-free slab tests.** Every ray starts at the origin, so a box's slab distances are
+//!   `lo * (1 / d)` and `hi * (1 / d)`: one multiply per plane, the reciprocal computed once per
+//!   ray.
+//! - **Packets.** [`W`] = 16 rays with neighbouring directions (facet rays sorted by the Morton
+//!   code of their direction; pixel rays in 4 x 4 tiles) walk the tree together: a child is
+//!   entered when its box is hit by at least one live ray, and the box and triangle tests run
+//!   over the 16 lanes at once (16 f32 lanes = one AVX-512 register, two AVX2 registers). An
+//!   occlusion ray retires when it finds any hit (its `tmax` becomes negative, so no box admits
+//!   it any more), and the packet stops when all its rays are retired.
+//! - **Exactness.** The triangle test is [`crate::mesh::Tri`]'s edge-function test evaluated in
+//!   the same order of operations (no fused multiply-add), so every (ray, triangle) decision is
+//!   bit-identical to the single-ray path; leaf boxes are padded by a relative `2^-20`, so the
+//!   box tests' rounding never culls a triangle the triangle test would accept. The answer of
+//!   an occlusion query is then "does any triangle pass the triangle test", whatever the tree
+//!   or the order; tests check it against an exhaustive scan.
+//!
+//! The kernels are plain loops over `[f32; W]` arrays, compiled three times (AVX-512, AVX2 and
+//! the baseline target) and chosen at run time; the compiler vectorises them.
+
+use crate::mesh::{Corners, Tri};
+
+/// Rays per packet.
+pub(crate) const W: usize = 16;
+
+/// One value per lane.
+pub(crate) type Lanes = [f32; W];
+
+/// A BVH2 node: its two children's boxes (`lo[axis][child]`, `hi[axis][child]`) and references.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+pub(crate) struct Node {
+    lo: [[f32; 2]; 3],
+    hi: [[f32; 2]; 3],
+    /// Child `c`: the node index when `count[c] == 0`, else the first BVH slot of the leaf.
+    child: [u32; 2],
+    /// Child `c`: 0 for an inner node, else the number of triangles of the leaf.
+    count: [u16; 2],
+    /// Traversal order: bits 0-1 the axis along which the children's centres differ most,
+    /// bit 2 set when child 1's centre is the lower one on that axis.
+    order: u32,
+}
+
+impl Node {
+    /// Which child to visit first for rays whose direction has the given signs (`neg[axis]`).
+    #[inline(always)]
+    fn near(&self, neg: [bool; 3]) -> usize {
+        let axis = (self.order & 3) as usize;
+        let lower = ((self.order >> 2) & 1) as usize;
+        if neg[axis.min(2)] {
+            1 - lower
+        } else {
+            lower
+        }
+    }
+}
+
+/// The flat tree (empty for an empty mesh).
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Flat {
+    pub nodes: Vec<Node>,
+}
+
+/// Relative padding of leaf boxes (see the module documentation).
+const PAD: f32 = 1.0 / (1u32 << 20) as f32;
+
+impl Flat {
+    /// The layout of an obvhs BVH2 (boxes are filled by [`Flat::refit`]).
+    pub fn from_bvh2(b: &obvhs::bvh2::Bvh2) -> Self {
+        let src = &b.nodes;
+        let Some(root) = src.first() else { return Self::default() };
+        if root.is_leaf() {
+            // A single leaf: a root whose two children are that leaf (tested twice; harmless
+            // for both query kinds).
+            let n = Node {
+                child: [root.first_index; 2],
+                count: [root.prim_count as u16; 2],
+                ..Node::default()
+            };
+            return Self { nodes: vec![n] };
+        }
+        let mut nodes = vec![Node::default()];
+        let mut stack = vec![(0usize, 0usize)];
+        while let Some((s, d)) = stack.pop() {
+            let first = src[s].first_index as usize;
+            for c in 0..2 {
+                let cs = &src[first + c];
+                if cs.is_leaf() {
+                    nodes[d].child[c] = cs.first_index;
+                    nodes[d].count[c] = cs.prim_count as u16;
+                } else {
+                    nodes[d].child[c] = nodes.len() as u32;
+                    nodes.push(Node::default());
+                    stack.push((first + c, nodes.len() - 1));
+                }
+            }
+        }
+        Self { nodes }
+    }
+
+    /// Recomputes every box from the triangles' corners (BVH slot order), leaves padded.
+    pub fn refit(&mut self, corners: &[Corners]) {
+        for i in (0..self.nodes.len()).rev() {
+            let mut lo = [[0.0f32; 3]; 2];
+            let mut hi = [[0.0f32; 3]; 2];
+            for c in 0..2 {
+                let n = &self.nodes[i];
+                let (l, h) = if n.count[c] > 0 {
+                    let a = n.child[c] as usize;
+                    leaf_box(&corners[a..a + n.count[c] as usize])
+                } else {
+                    let ch = &self.nodes[n.child[c] as usize];
+                    let mut l = [0.0f32; 3];
+                    let mut h = [0.0f32; 3];
+                    for k in 0..3 {
+                        l[k] = ch.lo[k][0].min(ch.lo[k][1]);
+                        h[k] = ch.hi[k][0].max(ch.hi[k][1]);
+                    }
+                    (l, h)
+                };
+                lo[c] = l;
+                hi[c] = h;
+            }
+            let n = &mut self.nodes[i];
+            let mut best = (0usize, -1.0f32);
+            for k in 0..3 {
+                n.lo[k] = [lo[0][k], lo[1][k]];
+                n.hi[k] = [hi[0][k], hi[1][k]];
+                let dc = (lo[1][k] + hi[1][k]) - (lo[0][k] + hi[0][k]);
+                if dc.abs() > best.1 {
+                    best = (k, dc.abs());
+                }
+            }
+            let dc = (lo[1][best.0] + hi[1][best.0]) - (lo[0][best.0] + hi[0][best.0]);
+            n.order = best.0 as u32 | (((dc < 0.0) as u32) << 2);
+        }
+    }
+
+    /// The root box (`None` for an empty tree).
+    pub fn root_box(&self) -> Option<([f32; 3], [f32; 3])> {
+        let n = self.nodes.first()?;
+        let mut l = [0.0f32; 3];
+        let mut h = [0.0f32; 3];
+        for k in 0..3 {
+            l[k] = n.lo[k][0].min(n.lo[k][1]);
+            h[k] = n.hi[k][0].max(n.hi[k][1]);
+        }
+        Some((l, h))
+    }
+
+    /// Sum of the half areas of all child boxes (every node but the root), for the SAH cost.
+    pub fn child_half_areas(&self) -> f32 {
+        let mut s = 0.0;
+        for n in &self.nodes {
+            for c in 0..2 {
+                let e = [n.hi[0][c] - n.lo[0][c], n.hi[1][c] - n.lo[1][c], n.hi[2][c] - n.lo[2][c]];
+                s += e[0] * e[1] + e[1] * e[2] + e[2] * e[0];
+            }
+        }
+        s
+    }
+}
+
+fn leaf_box(corners: &[Corners]) -> ([f32; 3], [f32; 3]) {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for c in corners {
+        for p in c.0 {
+            let p = p.to_array();
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+    }
+    for k in 0..3 {
+        let m = lo[k].abs().max(hi[k].abs()) * PAD + f32::MIN_POSITIVE;
+        lo[k] -= m;
+        hi[k] += m;
+    }
+    (lo, hi)
+}
+
+#[inline(always)]
+fn mn(a: f32, b: f32) -> f32 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+#[inline(always)]
+fn mx(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// `1 / d` per lane and axis, with zero components replaced by a tiny value of the same sign
+/// (the slab of a parallel axis then spans everything or nothing, as it should).
+#[inline(always)]
+fn reciprocals(d: &[Lanes; 3]) -> [Lanes; 3] {
+    let mut inv = [[0.0; W]; 3];
+    for a in 0..3 {
+        for i in 0..W {
+            let x = d[a][i];
+            let x = if x.abs() < 1e-30 { 1e-30f32.copysign(x) } else { x };
+            inv[a][i] = 1.0 / x;
+        }
+    }
+    inv
+}
+
+/// Lanes whose segment `t d`, `t` in `[0, tmax]`, meets child `c`'s box (a bit mask).
+#[inline(always)]
+fn box_mask(n: &Node, c: usize, inv: &[Lanes; 3], tmax: &Lanes) -> u32 {
+    let (lx, ly, lz) = (n.lo[0][c], n.lo[1][c], n.lo[2][c]);
+    let (hx, hy, hz) = (n.hi[0][c], n.hi[1][c], n.hi[2][c]);
+    let mut ok = [false; W];
+    for i in 0..W {
+        let (ax, bx) = (lx * inv[0][i], hx * inv[0][i]);
+        let (ay, by) = (ly * inv[1][i], hy * inv[1][i]);
+        let (az, bz) = (lz * inv[2][i], hz * inv[2][i]);
+        let tn = mx(mx(mn(ax, bx), mn(ay, by)), mx(mn(az, bz), 0.0));
+        let tf = mn(mn(mx(ax, bx), mx(ay, by)), mn(mx(az, bz), tmax[i]));
+        ok[i] = tn <= tf;
+    }
+    to_mask(&ok)
+}
+
+#[inline(always)]
+fn to_mask(ok: &[bool; W]) -> u32 {
+    let mut m = 0u32;
+    for (i, &b) in ok.iter().enumerate() {
+        m |= (b as u32) << i;
+    }
+    m
+}
+
+/// The edge-function test of [`Tri::intersect`] on all lanes (`tmin = 0`): hit flags and `t`.
+#[inline(always)]
+fn tri_test(t: &Tri, d: &[Lanes; 3], tmax: &Lanes, closest: bool) -> ([bool; W], Lanes) {
+    let mut hit = [false; W];
+    let mut tt = [0.0; W];
+    for i in 0..W {
+        let (x, y, z) = (d[0][i], d[1][i], d[2][i]);
+        let wa = (x * t.na[0] + y * t.na[1]) + z * t.na[2];
+        let wb = (x * t.nb[0] + y * t.nb[1]) + z * t.nb[2];
+        let wc = (x * t.nc[0] + y * t.nc[1]) + z * t.nc[2];
+        let den = (x * t.n[0] + y * t.n[1]) + z * t.n[2];
+        let s = t.det / den;
+        let pos = (wa >= 0.0) & (wb >= 0.0) & (wc >= 0.0);
+        let neg = (wa <= 0.0) & (wb <= 0.0) & (wc <= 0.0);
+        // Closest hit keeps the first of equal distances (strictly nearer replaces).
+        let within = if closest { s < tmax[i] } else { s <= tmax[i] };
+        hit[i] = (pos | neg) & (den != 0.0) & (s >= 0.0) & within;
+        tt[i] = s;
+    }
+    (hit, tt)
+}
+
+/// A packet's rays: directions, per-lane `tmax` (negative: retired or unused lane) and the BVH
+/// slot of the hit found (`u32::MAX`: none).
+pub(crate) struct Packet {
+    pub d: [Lanes; 3],
+    pub tmax: Lanes,
+    pub slot: [u32; W],
+}
+
+impl Packet {
+    pub fn new() -> Self {
+        Self { d: [[0.0; W]; 3], tmax: [-1.0; W], slot: [u32::MAX; W] }
+    }
+}
+
+/// Traces a packet through the tree: for `CLOSEST`, the nearest hit per lane (`tmax` becomes
+/// its distance, `slot` its triangle); otherwise any hit on `[0, tmax]` (`tmax` becomes `-1`
+/// and `slot` the triangle found). `stack` is scratch.
+#[inline(always)]
+fn trace<const CLOSEST: bool>(nodes: &[Node], tris: &[Tri], p: &mut Packet, stack: &mut Vec<u32>) {
+    if nodes.is_empty() {
+        return;
+    }
+    let inv = reciprocals(&p.d);
+    let mut live = [false; W];
+    for i in 0..W {
+        live[i] = p.tmax[i] >= 0.0;
+    }
+    let first = (0..W).find(|&i| live[i]);
+    let Some(f) = first else { return };
+    let neg = [p.d[0][f] < 0.0, p.d[1][f] < 0.0, p.d[2][f] < 0.0];
+    stack.clear();
+    stack.push(0);
+    while let Some(ni) = stack.pop() {
+        let n = &nodes[ni as usize];
+        let m = [box_mask(n, 0, &inv, &p.tmax), box_mask(n, 1, &inv, &p.tmax)];
+        let near = n.near(neg);
+        for c in [near, 1 - near] {
+            if m[c] == 0 || n.count[c] == 0 {
+                continue;
+            }
+            let a = n.child[c] as usize;
+            for (k, t) in tris[a..a + n.count[c] as usize].iter().enumerate() {
+                let (hit, s) = tri_test(t, &p.d, &p.tmax, CLOSEST);
+                let id = (a + k) as u32;
+                for i in 0..W {
+                    let new_t = if CLOSEST { s[i] } else { -1.0 };
+                    p.tmax[i] = if hit[i] { new_t } else { p.tmax[i] };
+                    p.slot[i] = if hit[i] { id } else { p.slot[i] };
+                }
+            }
+            if !CLOSEST {
+                let mut any = [false; W];
+                for i in 0..W {
+                    any[i] = p.tmax[i] >= 0.0;
+                }
+                if to_mask(&any) == 0 {
+                    return;
+                }
+            }
+        }
+        let far = 1 - near;
+        if m[far] != 0 && n.count[far] == 0 {
+            stack.push(n.child[far]);
+        }
+        if m[near] != 0 && n.count[near] == 0 {
+            stack.push(n.child[near]);
+        }
+    }
+}
+
+/// Runs `$body` (a closure-free block using the generic kernels) compiled for AVX-512, AVX2
+/// or the baseline target, chosen at run time.
+macro_rules! dispatch {
+    (fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        pub(crate) fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            fn generic($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+                fn avx512($($arg: $ty),*) {
+                    generic($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
+                fn avx2($($arg: $ty),*) {
+                    generic($($arg),*)
+                }
+                if simd_level() == 2 {
+                    // SAFETY: the CPU has the features `avx512` is compiled for.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if simd_level() == 1 {
+                    // SAFETY: the CPU has the features `avx2` is compiled for.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            generic($($arg),*)
+        }
+    };
+}
+
+/// 2: AVX-512 (F, VL, BW, DQ), 1: AVX2 + FMA, 0: baseline; `MOCAP_VIS_SIMD=0|1|2` caps it (for
+/// tests and measurements of the fallbacks).
+#[cfg(target_arch = "x86_64")]
+pub(crate) fn simd_level() -> u8 {
+    use std::sync::atomic::{AtomicU8, Ordering};
+    static LEVEL: AtomicU8 = AtomicU8::new(u8::MAX);
+    let l = LEVEL.load(Ordering::Relaxed);
+    if l != u8::MAX {
+        return l;
+    }
+    let common = std::arch::is_x86_feature_detected!("bmi1")
+        && std::arch::is_x86_feature_detected!("bmi2")
+        && std::arch::is_x86_feature_detected!("lzcnt")
+        && std::arch::is_x86_feature_detected!("popcnt")
+        && std::arch::is_x86_feature_detected!("fma");
+    let mut l = if common
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512vl")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512dq")
+    {
+        2
+    } else if common && std::arch::is_x86_feature_detected!("avx2") {
+        1
+    } else {
+        0
+    };
+    if let Some(cap) = std::env::var("MOCAP_VIS_SIMD").ok().and_then(|s| s.parse::<u8>().ok()) {
+        l = l.min(cap);
+    }
+    LEVEL.store(l, Ordering::Relaxed);
+    l
+}
+
+/// The instruction set the packet kernels run with: "avx512", "avx2" or "baseline".
+pub fn simd_name() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match simd_level() {
+            2 => return "avx512",
+            1 => return "avx2",
+            _ => {}
+        }
+    }
+    "baseline"
+}
+
+dispatch! {
+    fn occlusion_chunk(
+        nodes: &[Node],
+        tris: &[Tri],
+        corners: &[Corners],
+        order: &[u32],
+        tmax0: f32,
+        out: &mut [bool],
+    ) {
+        let mut stack = Vec::with_capacity(64);
+        for (ord, o) in order.chunks(W).zip(out.chunks_mut(W)) {
+            let mut p = Packet::new();
+            for (i, &s) in ord.iter().enumerate() {
+                let s = s as usize;
+                let c = corners[s].centroid().to_array();
+                let ok = tris[s].n != [0.0; 3] && c != [0.0; 3];
+                for a in 0..3 {
+                    p.d[a][i] = c[a];
+                }
+                p.tmax[i] = if ok { tmax0 } else { -1.0 };
+            }
+            // Unused lanes copy lane 0's direction (finite reciprocals) and stay retired.
+            for i in ord.len()..W {
+                for a in 0..3 {
+                    p.d[a][i] = p.d[a][0];
+                }
+            }
+            let init = p.tmax;
+            trace::<false>(nodes, tris, &mut p, &mut stack);
+            for (i, v) in o.iter_mut().enumerate() {
+                *v = init[i] >= 0.0 && p.tmax[i] >= 0.0;
+            }
+        }
+    }
+}
+
+dispatch! {
+    fn closest_packet(nodes: &[Node], tris: &[Tri], p: &mut Packet, stack: &mut Vec<u32>) {
+        trace::<true>(nodes, tris, p, stack)
+    }
+}
