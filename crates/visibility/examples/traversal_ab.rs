@@ -16,10 +16,13 @@ fn main() {
     let rounds: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(15);
     let scene = body_scene::body_scene(16);
     let faces = &scene.faces;
+    // `reference` keeps obvhs's tree refitted for the single-ray traversal; `bvh` is the default.
+    let mut reference = MeshBvh::build(&scene.frames[0], faces).unwrap();
+    reference.keep_single_ray_tree(true);
     let mut bvh = MeshBvh::build(&scene.frames[0], faces).unwrap();
     let nf = faces.len();
     let (mut a, mut b) = (vec![false; nf], vec![false; nf]);
-    bvh.facet_visibility_with(DEFAULT_EPS, Traversal::SingleRay, false, &mut a).unwrap();
+    reference.facet_visibility_with(DEFAULT_EPS, Traversal::SingleRay, false, &mut a).unwrap();
     bvh.facet_visibility_with(DEFAULT_EPS, Traversal::Packet, false, &mut b).unwrap();
     let diff = a.iter().zip(&b).filter(|(x, y)| x != y).count();
     println!(
@@ -32,7 +35,9 @@ fn main() {
     for _ in 0..rounds {
         for _ in 0..5 {
             let t = Instant::now();
-            bvh.facet_visibility_with(DEFAULT_EPS, Traversal::SingleRay, false, &mut a).unwrap();
+            reference
+                .facet_visibility_with(DEFAULT_EPS, Traversal::SingleRay, false, &mut a)
+                .unwrap();
             ts[0].push(t.elapsed().as_secs_f64() * 1e3);
             let t = Instant::now();
             bvh.facet_visibility_with(DEFAULT_EPS, Traversal::Packet, false, &mut b).unwrap();
@@ -41,7 +46,9 @@ fn main() {
             let t = Instant::now();
             bvh.update(&scene.frames[k], UpdatePolicy::Refit).unwrap();
             ts[2].push(t.elapsed().as_secs_f64() * 1e3);
-            assert_eq!(a.iter().zip(&b).filter(|(x, y)| x != y).count() <= 2, true);
+            reference.update(&scene.frames[k], UpdatePolicy::Refit).unwrap();
+            let d = a.iter().zip(&b).filter(|(x, y)| x != y).count();
+            assert!(d <= 2, "frame {k}: {d} facets differ");
         }
     }
     for (name, t) in ["single-ray (obvhs)", "packet", "refit"].iter().zip(ts.iter_mut()) {

@@ -5,12 +5,12 @@ use std::time::Duration;
 use glam::Vec3A;
 use obvhs::bvh2::builder::build_bvh2_from_tris;
 use obvhs::bvh2::Bvh2;
-use obvhs::ray::{Ray, RayHit};
+use obvhs::ray::Ray;
 use obvhs::triangle::Triangle;
 use obvhs::BvhBuildParams;
 
 use crate::error::{Result, VisibilityError};
-use crate::packet::Flat;
+use crate::packet::{Flat, Packet};
 
 /// Face id of background pixels and of rays that hit nothing.
 pub const NO_FACE: u32 = u32::MAX;
@@ -187,6 +187,10 @@ pub struct MeshBvh {
     /// `slot_face[ray_order[k]]`.
     pub(crate) ray_order_face: Vec<u32>,
     quality: BuildQuality,
+    /// Refit obvhs's tree too (for [`crate::Traversal::SingleRay`]).
+    keep_single_ray_tree: bool,
+    /// Whether obvhs's tree matches the current vertices.
+    single_ray_tree_fresh: bool,
     built_cost: f32,
     rebuilds: usize,
     refits: usize,
@@ -253,6 +257,8 @@ impl MeshBvh {
             ray_order: Vec::new(),
             ray_order_face: Vec::new(),
             quality,
+            keep_single_ray_tree: false,
+            single_ray_tree_fresh: false,
             built_cost: 0.0,
             rebuilds: 0,
             refits: 0,
@@ -313,16 +319,30 @@ impl MeshBvh {
         self.ray_order_face.clear();
         self.ray_order_face.extend(self.ray_order.iter().map(|&s| self.slot_face[s as usize]));
         self.bvh = Some(bvh);
+        self.single_ray_tree_fresh = true;
         self.built_cost = self.cost();
     }
 
-    /// The normalised surface-area cost: sum of inner-node box half-areas over the root's.
+    /// The normalised surface-area cost: sum of inner-node box half-areas (root included) over
+    /// the root's.
     pub fn cost(&self) -> f32 {
-        let Some(bvh) = &self.bvh else { return 0.0 };
-        let root = bvh.nodes[0].aabb().half_area().max(f32::MIN_POSITIVE);
-        let inner: f32 =
-            bvh.nodes.iter().filter(|n| !n.is_leaf()).map(|n| n.aabb().half_area()).sum();
-        inner / root
+        self.flat.sah_cost()
+    }
+
+    /// Whether [`MeshBvh::update`] also refits obvhs's own tree, which
+    /// [`crate::Traversal::SingleRay`] (the reference traversal) walks. Off by default: the
+    /// packet traversal uses this crate's flat copy of the tree, and the extra refit would
+    /// cost about as much as the rest of an update. Switching it on refits obvhs's tree now.
+    pub fn keep_single_ray_tree(&mut self, keep: bool) {
+        self.keep_single_ray_tree = keep;
+        if keep && !self.single_ray_tree_fresh {
+            self.refit_obvhs();
+        }
+    }
+
+    /// Whether [`crate::Traversal::SingleRay`] can run (obvhs's tree matches the vertices).
+    pub(crate) fn single_ray_tree_ok(&self) -> bool {
+        self.single_ray_tree_fresh || self.bvh.is_none()
     }
 
     /// Moves the mesh to new vertex positions (same topology), refitting or rebuilding the BVH
@@ -358,7 +378,9 @@ impl MeshBvh {
     }
 
     fn refit_unchecked(&mut self, vertices: &[[f32; 3]]) {
-        let Some(bvh) = &mut self.bvh else { return };
+        if self.bvh.is_none() {
+            return;
+        }
         self.refits += 1;
         for ((t, c), &fi) in self.tris.iter_mut().zip(self.corners.iter_mut()).zip(&self.slot_face)
         {
@@ -371,6 +393,15 @@ impl MeshBvh {
             *c = Corners([a, b, cc]);
             *t = Tri::new(a, b, cc);
         }
+        self.flat.refit(&self.corners);
+        self.single_ray_tree_fresh = false;
+        if self.keep_single_ray_tree {
+            self.refit_obvhs();
+        }
+    }
+
+    fn refit_obvhs(&mut self) {
+        let Some(bvh) = &mut self.bvh else { return };
         for node in bvh.nodes.iter_mut() {
             if node.is_leaf() {
                 let (a, n) = (node.first_index as usize, node.prim_count as usize);
@@ -386,7 +417,7 @@ impl MeshBvh {
             }
         }
         bvh.refit_all();
-        self.flat.refit(&self.corners);
+        self.single_ray_tree_fresh = true;
     }
 
     /// The closest hit of the ray `t dir` from the camera centre (the origin), `t` in
@@ -396,6 +427,22 @@ impl MeshBvh {
         self.closest_hit_v(v3(dir), tmin, tmax)
     }
 
+    /// One ray through the packet traversal (the other lanes unused).
+    fn single_packet(&self, d: Vec3A, tmin: f32, tmax: f32, closest: bool) -> Option<usize> {
+        if !(tmin <= tmax) || self.flat.nodes.is_empty() || !d.is_finite() {
+            return None;
+        }
+        let mut p = Packet::new();
+        p.tmin = tmin;
+        for (a, x) in d.to_array().into_iter().enumerate() {
+            p.d[a][0] = x;
+        }
+        p.tmax[0] = tmax;
+        let mut stack = Vec::new();
+        crate::packet::trace_packet(&self.flat.nodes, &self.tris, closest, &mut p, &mut stack);
+        (p.slot[0] != u32::MAX).then_some(p.slot[0] as usize)
+    }
+
     #[inline]
     pub(crate) fn closest_hit_v(
         &self,
@@ -403,22 +450,15 @@ impl MeshBvh {
         tmin: f32,
         tmax: f32,
     ) -> Option<(u32, f32, [f32; 3])> {
-        let bvh = self.bvh.as_ref()?;
-        let ray = Ray::new(Vec3A::ZERO, d, tmin, tmax);
-        let mut hit = RayHit::none();
-        if bvh.ray_traverse(ray, &mut hit, |r, id| self.tris[id].intersect(r)) {
-            let slot = hit.primitive_id as usize;
-            let (t, w) = self.tris[slot].intersect_w(d, tmin, tmax)?;
-            Some((self.slot_face[slot], t, w))
-        } else {
-            None
-        }
+        let slot = self.single_packet(d, tmin, tmax, true)?;
+        let (t, w) = self.tris[slot].intersect_w(d, tmin, tmax)?;
+        Some((self.slot_face[slot], t, w))
     }
 
     /// Whether nothing is hit on the segment `t dir` from the camera centre, `t` in
     /// `[tmin, tmax]` (occlusion query with early exit).
     pub fn segment_is_free(&self, dir: [f32; 3], tmin: f32, tmax: f32) -> bool {
-        self.occluder_v(v3(dir), tmin, tmax).is_none()
+        self.single_packet(v3(dir), tmin, tmax, false).is_none()
     }
 
     /// The BVH slot of some triangle hit on the segment (early exit), if any.

@@ -153,16 +153,25 @@ impl Flat {
         Some((l, h))
     }
 
-    /// Sum of the half areas of all child boxes (every node but the root), for the SAH cost.
-    pub fn child_half_areas(&self) -> f32 {
-        let mut s = 0.0;
+    /// Sum of the half areas of the inner nodes' boxes (the root's included) over the root's
+    /// (0 for an empty tree).
+    pub fn sah_cost(&self) -> f32 {
+        let half_area = |l: [f32; 3], h: [f32; 3]| {
+            let e = [h[0] - l[0], h[1] - l[1], h[2] - l[2]];
+            e[0] * e[1] + e[1] * e[2] + e[2] * e[0]
+        };
+        let Some((l, h)) = self.root_box() else { return 0.0 };
+        let root = half_area(l, h).max(f32::MIN_POSITIVE);
+        let mut inner = root;
         for n in &self.nodes {
             for c in 0..2 {
-                let e = [n.hi[0][c] - n.lo[0][c], n.hi[1][c] - n.lo[1][c], n.hi[2][c] - n.lo[2][c]];
-                s += e[0] * e[1] + e[1] * e[2] + e[2] * e[0];
+                if n.count[c] == 0 {
+                    let l = [n.lo[0][c], n.lo[1][c], n.lo[2][c]];
+                    inner += half_area(l, [n.hi[0][c], n.hi[1][c], n.hi[2][c]]);
+                }
             }
         }
-        s
+        inner / root
     }
 }
 
@@ -221,33 +230,67 @@ fn reciprocals(d: &[Lanes; 3]) -> [Lanes; 3] {
 
 /// Lanes whose segment `t d`, `t` in `[0, tmax]`, meets child `c`'s box (a bit mask).
 #[inline(always)]
-fn box_mask(n: &Node, c: usize, inv: &[Lanes; 3], tmax: &Lanes) -> u32 {
+fn box_mask<const L: u8>(n: &Node, c: usize, inv: &[Lanes; 3], tmin: f32, tmax: &Lanes) -> u32 {
     let (lx, ly, lz) = (n.lo[0][c], n.lo[1][c], n.lo[2][c]);
     let (hx, hy, hz) = (n.hi[0][c], n.hi[1][c], n.hi[2][c]);
-    let mut ok = [false; W];
+    let mut tn = [0.0; W];
+    let mut tf = [0.0; W];
     for i in 0..W {
         let (ax, bx) = (lx * inv[0][i], hx * inv[0][i]);
         let (ay, by) = (ly * inv[1][i], hy * inv[1][i]);
         let (az, bz) = (lz * inv[2][i], hz * inv[2][i]);
-        let tn = mx(mx(mn(ax, bx), mn(ay, by)), mx(mn(az, bz), 0.0));
-        let tf = mn(mn(mx(ax, bx), mx(ay, by)), mn(mx(az, bz), tmax[i]));
-        ok[i] = tn <= tf;
+        tn[i] = mx(mx(mn(ax, bx), mn(ay, by)), mx(mn(az, bz), tmin));
+        tf[i] = mn(mn(mx(ax, bx), mx(ay, by)), mn(mx(az, bz), tmax[i]));
     }
-    to_mask(&ok)
+    le_mask::<L>(&tn, &tf)
 }
 
+/// The bit mask of lanes with `a[i] <= b[i]` (false for NaN), with the instruction set `L`
+/// (2: AVX-512, 1: AVX2, 0: SSE2) the caller is compiled for.
 #[inline(always)]
-fn to_mask(ok: &[bool; W]) -> u32 {
-    let mut m = 0u32;
-    for (i, &b) in ok.iter().enumerate() {
-        m |= (b as u32) << i;
+fn le_mask<const L: u8>(a: &Lanes, b: &Lanes) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: `L` is the level of the `dispatch!` wrapper this is inlined into, which runs
+        // only on CPUs with those features (runtime detection); loads are unaligned-safe and
+        // within the two arrays of 16 f32.
+        unsafe {
+            if L == 2 {
+                let (x, y) = (_mm512_loadu_ps(a.as_ptr()), _mm512_loadu_ps(b.as_ptr()));
+                return _mm512_cmp_ps_mask::<_CMP_LE_OQ>(x, y) as u32;
+            }
+            if L == 1 {
+                let mut m = 0u32;
+                for h in 0..2 {
+                    let x = _mm256_loadu_ps(a.as_ptr().add(8 * h));
+                    let y = _mm256_loadu_ps(b.as_ptr().add(8 * h));
+                    m |= (_mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(x, y)) as u32) << (8 * h);
+                }
+                return m;
+            }
+            let mut m = 0u32;
+            for q in 0..4 {
+                let x = _mm_loadu_ps(a.as_ptr().add(4 * q));
+                let y = _mm_loadu_ps(b.as_ptr().add(4 * q));
+                m |= (_mm_movemask_ps(_mm_cmple_ps(x, y)) as u32) << (4 * q);
+            }
+            m
+        }
     }
-    m
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let mut m = 0u32;
+        for i in 0..W {
+            m |= ((a[i] <= b[i]) as u32) << i;
+        }
+        m
+    }
 }
 
-/// The edge-function test of [`Tri::intersect`] on all lanes (`tmin = 0`): hit flags and `t`.
+/// The edge-function test of [`Tri::intersect`] on all lanes: hit flags and `t`.
 #[inline(always)]
-fn tri_test(t: &Tri, d: &[Lanes; 3], tmax: &Lanes, closest: bool) -> ([bool; W], Lanes) {
+fn tri_test(t: &Tri, d: &[Lanes; 3], tmin: f32, tmax: &Lanes, closest: bool) -> ([bool; W], Lanes) {
     let mut hit = [false; W];
     let mut tt = [0.0; W];
     for i in 0..W {
@@ -261,47 +304,67 @@ fn tri_test(t: &Tri, d: &[Lanes; 3], tmax: &Lanes, closest: bool) -> ([bool; W],
         let neg = (wa <= 0.0) & (wb <= 0.0) & (wc <= 0.0);
         // Closest hit keeps the first of equal distances (strictly nearer replaces).
         let within = if closest { s < tmax[i] } else { s <= tmax[i] };
-        hit[i] = (pos | neg) & (den != 0.0) & (s >= 0.0) & within;
+        hit[i] = (pos | neg) & (den != 0.0) & (s >= tmin) & within;
         tt[i] = s;
     }
     (hit, tt)
 }
 
-/// A packet's rays: directions, per-lane `tmax` (negative: retired or unused lane) and the BVH
-/// slot of the hit found (`u32::MAX`: none).
+/// A packet's rays `t d`, `t` in `[tmin, tmax[i]]`: directions, per-lane `tmax` (below `tmin`:
+/// retired or unused lane) and the BVH slot of the hit found (`u32::MAX`: none).
 pub(crate) struct Packet {
     pub d: [Lanes; 3],
+    pub tmin: f32,
     pub tmax: Lanes,
     pub slot: [u32; W],
 }
 
 impl Packet {
+    /// All lanes unused (direction +z, retired), `tmin = 0`.
     pub fn new() -> Self {
-        Self { d: [[0.0; W]; 3], tmax: [-1.0; W], slot: [u32::MAX; W] }
+        Self {
+            d: [[0.0; W], [0.0; W], [1.0; W]],
+            tmin: 0.0,
+            tmax: [f32::NEG_INFINITY; W],
+            slot: [u32::MAX; W],
+        }
+    }
+
+    /// Lanes still tracing (`tmax >= tmin`), as a bit mask.
+    #[inline(always)]
+    fn live<const L: u8>(&self) -> u32 {
+        le_mask::<L>(&[self.tmin; W], &self.tmax)
     }
 }
 
 /// Traces a packet through the tree: for `CLOSEST`, the nearest hit per lane (`tmax` becomes
-/// its distance, `slot` its triangle); otherwise any hit on `[0, tmax]` (`tmax` becomes `-1`
-/// and `slot` the triangle found). `stack` is scratch.
+/// its distance, `slot` its triangle); otherwise any hit on `[tmin, tmax]` (`tmax` becomes
+/// `-inf` and `slot` the triangle found). `stack` is scratch.
 #[inline(always)]
-fn trace<const CLOSEST: bool>(nodes: &[Node], tris: &[Tri], p: &mut Packet, stack: &mut Vec<u32>) {
+fn trace<const CLOSEST: bool, const L: u8>(
+    nodes: &[Node],
+    tris: &[Tri],
+    p: &mut Packet,
+    stack: &mut Vec<u32>,
+) {
     if nodes.is_empty() {
         return;
     }
     let inv = reciprocals(&p.d);
-    let mut live = [false; W];
-    for i in 0..W {
-        live[i] = p.tmax[i] >= 0.0;
+    let live = p.live::<L>();
+    if live == 0 {
+        return;
     }
-    let first = (0..W).find(|&i| live[i]);
-    let Some(f) = first else { return };
+    let f = live.trailing_zeros() as usize;
     let neg = [p.d[0][f] < 0.0, p.d[1][f] < 0.0, p.d[2][f] < 0.0];
     stack.clear();
     stack.push(0);
     while let Some(ni) = stack.pop() {
         let n = &nodes[ni as usize];
-        let m = [box_mask(n, 0, &inv, &p.tmax), box_mask(n, 1, &inv, &p.tmax)];
+        let m = [
+            box_mask::<L>(n, 0, &inv, p.tmin, &p.tmax),
+            box_mask::<L>(n, 1, &inv, p.tmin, &p.tmax),
+        ];
         let near = n.near(neg);
         for c in [near, 1 - near] {
             if m[c] == 0 || n.count[c] == 0 {
@@ -309,22 +372,16 @@ fn trace<const CLOSEST: bool>(nodes: &[Node], tris: &[Tri], p: &mut Packet, stac
             }
             let a = n.child[c] as usize;
             for (k, t) in tris[a..a + n.count[c] as usize].iter().enumerate() {
-                let (hit, s) = tri_test(t, &p.d, &p.tmax, CLOSEST);
+                let (hit, s) = tri_test(t, &p.d, p.tmin, &p.tmax, CLOSEST);
                 let id = (a + k) as u32;
                 for i in 0..W {
-                    let new_t = if CLOSEST { s[i] } else { -1.0 };
+                    let new_t = if CLOSEST { s[i] } else { f32::NEG_INFINITY };
                     p.tmax[i] = if hit[i] { new_t } else { p.tmax[i] };
                     p.slot[i] = if hit[i] { id } else { p.slot[i] };
                 }
             }
-            if !CLOSEST {
-                let mut any = [false; W];
-                for i in 0..W {
-                    any[i] = p.tmax[i] >= 0.0;
-                }
-                if to_mask(&any) == 0 {
-                    return;
-                }
+            if !CLOSEST && p.live::<L>() == 0 {
+                return;
             }
         }
         let far = 1 - near;
@@ -343,16 +400,16 @@ macro_rules! dispatch {
     (fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
         pub(crate) fn $name($($arg: $ty),*) {
             #[inline(always)]
-            fn generic($($arg: $ty),*) $body
+            fn generic<const L: u8>($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq,avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
                 fn avx512($($arg: $ty),*) {
-                    generic($($arg),*)
+                    generic::<2>($($arg),*)
                 }
                 #[target_feature(enable = "avx2,fma,bmi1,bmi2,lzcnt,popcnt")]
                 fn avx2($($arg: $ty),*) {
-                    generic($($arg),*)
+                    generic::<1>($($arg),*)
                 }
                 if simd_level() == 2 {
                     // SAFETY: the CPU has the features `avx512` is compiled for.
@@ -363,7 +420,7 @@ macro_rules! dispatch {
                     return unsafe { avx2($($arg),*) };
                 }
             }
-            generic($($arg),*)
+            generic::<0>($($arg),*)
         }
     };
 }
@@ -434,25 +491,32 @@ dispatch! {
                 for a in 0..3 {
                     p.d[a][i] = c[a];
                 }
-                p.tmax[i] = if ok { tmax0 } else { -1.0 };
+                p.tmax[i] = if ok { tmax0 } else { f32::NEG_INFINITY };
             }
-            // Unused lanes copy lane 0's direction (finite reciprocals) and stay retired.
-            for i in ord.len()..W {
-                for a in 0..3 {
-                    p.d[a][i] = p.d[a][0];
-                }
-            }
-            let init = p.tmax;
-            trace::<false>(nodes, tris, &mut p, &mut stack);
+            trace::<false, L>(nodes, tris, &mut p, &mut stack);
             for (i, v) in o.iter_mut().enumerate() {
-                *v = init[i] >= 0.0 && p.tmax[i] >= 0.0;
+                // Retired lanes (hit something, or degenerate) have tmax = -inf.
+                *v = p.tmax[i] >= 0.0;
             }
         }
     }
 }
 
 dispatch! {
-    fn closest_packet(nodes: &[Node], tris: &[Tri], p: &mut Packet, stack: &mut Vec<u32>) {
-        trace::<true>(nodes, tris, p, stack)
+    fn trace_packet(nodes: &[Node], tris: &[Tri], closest: bool, p: &mut Packet, stack: &mut Vec<u32>) {
+        if closest {
+            trace::<true, L>(nodes, tris, p, stack)
+        } else {
+            trace::<false, L>(nodes, tris, p, stack)
+        }
+    }
+}
+
+dispatch! {
+    fn closest_packets(nodes: &[Node], tris: &[Tri], packets: &mut [Packet]) {
+        let mut stack = Vec::with_capacity(64);
+        for p in packets {
+            trace::<true, L>(nodes, tris, p, &mut stack);
+        }
     }
 }

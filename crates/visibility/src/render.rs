@@ -5,6 +5,10 @@ use rayon::prelude::*;
 
 use crate::error::{Result, VisibilityError};
 use crate::mesh::{MeshBvh, NO_FACE};
+use crate::packet::{Packet, W};
+
+/// Side of the square pixel tiles traced as one packet.
+const TILE: usize = 4;
 
 /// A pinhole camera at the origin looking down +z (OpenCV axes): pixel `(i, j)` (column, row;
 /// `(0, 0)` is the centre of the top-left pixel) sees the ray direction
@@ -132,7 +136,7 @@ impl Render {
 
 impl MeshBvh {
     /// Renders face id, depth and barycentrics at the given intrinsics (closest hit per pixel
-    /// centre, rows in parallel).
+    /// centre; 4 x 4 pixel tiles traced as packets, bands of 4 rows in parallel).
     pub fn render(&self, intrinsics: &Intrinsics) -> Result<Render> {
         let mut r = Render::default();
         self.render_into(intrinsics, &mut r)?;
@@ -151,24 +155,55 @@ impl MeshBvh {
         if w == 0 || h == 0 {
             return Ok(());
         }
-        let rows = out
+        // Tiles of 4 x 4 pixels are the packets; a task renders a band of 4 rows.
+        let band = TILE * w;
+        let (nodes, tris) = (&self.flat.nodes, &self.tris);
+        let bands = out
             .face
-            .par_chunks_mut(w)
-            .zip(out.depth.par_chunks_mut(w))
-            .zip(out.bary.par_chunks_mut(w));
-        rows.enumerate().for_each(|(j, ((face, depth), bary))| {
-            for i in 0..w {
-                let d = intrinsics.pixel_dir(i as f32, j as f32);
-                match self.closest_hit_v(Vec3A::from_array(d), 0.0, f32::INFINITY) {
-                    Some((f, t, w)) => {
-                        face[i] = f;
-                        depth[i] = t;
-                        bary[i] = w;
+            .par_chunks_mut(band)
+            .zip(out.depth.par_chunks_mut(band))
+            .zip(out.bary.par_chunks_mut(band));
+        bands.enumerate().for_each(|(b, ((face, depth), bary))| {
+            let rows = face.len() / w;
+            let mut packets: Vec<Packet> = (0..w.div_ceil(TILE))
+                .map(|ti| {
+                    let mut p = Packet::new();
+                    for l in 0..W {
+                        let (i, j) = (ti * TILE + l % TILE, l / TILE);
+                        if i < w && j < rows {
+                            let d = intrinsics.pixel_dir(i as f32, (b * TILE + j) as f32);
+                            for a in 0..3 {
+                                p.d[a][l] = d[a];
+                            }
+                            p.tmax[l] = f32::INFINITY;
+                        }
                     }
-                    None => {
-                        face[i] = NO_FACE;
-                        depth[i] = f32::INFINITY;
-                        bary[i] = [0.0; 3];
+                    p
+                })
+                .collect();
+            crate::packet::closest_packets(nodes, tris, &mut packets);
+            for (ti, p) in packets.iter().enumerate() {
+                for l in 0..W {
+                    let (i, j) = (ti * TILE + l % TILE, l / TILE);
+                    if i >= w || j >= rows {
+                        continue;
+                    }
+                    let k = j * w + i;
+                    let d = Vec3A::new(p.d[0][l], p.d[1][l], p.d[2][l]);
+                    let hit = (p.slot[l] != u32::MAX)
+                        .then(|| p.slot[l] as usize)
+                        .and_then(|s| Some((s, tris[s].intersect_w(d, 0.0, f32::INFINITY)?)));
+                    match hit {
+                        Some((s, (t, wts))) => {
+                            face[k] = self.slot_face[s];
+                            depth[k] = t;
+                            bary[k] = wts;
+                        }
+                        None => {
+                            face[k] = NO_FACE;
+                            depth[k] = f32::INFINITY;
+                            bary[k] = [0.0; 3];
+                        }
                     }
                 }
             }

@@ -5,6 +5,7 @@ use rayon::prelude::*;
 
 use crate::error::{Result, VisibilityError};
 use crate::mesh::{check_faces, MeshBvh, UpdatePolicy};
+use crate::packet::{Packet, W};
 
 /// The default relative tolerance of the visibility rule (see [`MeshBvh::facet_visibility`]).
 pub const DEFAULT_EPS: f32 = 1e-5;
@@ -74,6 +75,15 @@ impl MeshBvh {
         self.check_out(out.len())?;
         check_eps(eps)?;
         let tmax = 1.0 - eps;
+        if traversal == Traversal::SingleRay && !self.single_ray_tree_ok() {
+            return Err(VisibilityError::BadSetting {
+                setting: "traversal",
+                value: 1.0,
+                expected: "Traversal::Packet, or Traversal::SingleRay with \
+                           MeshBvh::keep_single_ray_tree(true) set before the update (obvhs's \
+                           own tree is not refitted otherwise)",
+            });
+        }
         match traversal {
             Traversal::Packet => self.packet_visibility(tmax, parallel, out),
             Traversal::SingleRay if parallel => self.single_ray_visibility(tmax, out),
@@ -180,22 +190,35 @@ impl MeshBvh {
                 got: ts.len(),
             });
         }
-        let n = self.tris.len();
-        let mut by_slot = vec![(crate::NO_FACE, f32::INFINITY); n];
-        by_slot.par_chunks_mut(RAYS_PER_TASK).enumerate().for_each(|(k, chunk)| {
-            for (j, o) in chunk.iter_mut().enumerate() {
-                let c = self.corners[k * RAYS_PER_TASK + j].centroid();
-                if c != Vec3A::ZERO {
-                    if let Some((f, t, _)) = self.closest_hit_v(c, 0.0, f32::INFINITY) {
-                        *o = (f, t);
+        // Packets of facet rays in direction order, closest hit.
+        let mut packets: Vec<Packet> = self
+            .ray_order
+            .chunks(W)
+            .map(|ord| {
+                let mut p = Packet::new();
+                for (i, &s) in ord.iter().enumerate() {
+                    let c = self.corners[s as usize].centroid().to_array();
+                    for a in 0..3 {
+                        p.d[a][i] = c[a];
                     }
+                    p.tmax[i] = if c != [0.0; 3] { f32::INFINITY } else { f32::NEG_INFINITY };
                 }
-            }
+                p
+            })
+            .collect();
+        packets.par_chunks_mut(RAYS_PER_TASK / W).for_each(|ps| {
+            crate::packet::closest_packets(&self.flat.nodes, &self.tris, ps);
         });
-        for (slot, &(f, t)) in by_slot.iter().enumerate() {
-            let face = self.slot_face[slot] as usize;
-            ids[face] = f;
-            ts[face] = t;
+        for (k, &face) in self.ray_order_face.iter().enumerate() {
+            let p = &packets[k / W];
+            let (slot, i) = (p.slot[k % W], k % W);
+            let (id, t) = if slot == u32::MAX {
+                (crate::NO_FACE, f32::INFINITY)
+            } else {
+                (self.slot_face[slot as usize], p.tmax[i])
+            };
+            ids[face as usize] = id;
+            ts[face as usize] = t;
         }
         Ok(())
     }
