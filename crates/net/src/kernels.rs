@@ -209,8 +209,19 @@ pub(crate) fn col2im_add(g: &ConvGeom, dcol: &[f32], dx: &mut [f32]) {
 pub(crate) fn conv_forward(g: &ConvGeom, x: &[f32], w: &[f32], col: &mut [f32], y: &mut [f32]) {
     im2col(g, x, col);
     let (r, kkc, co) = (g.out_rows(), g.kkc(), g.co);
-    gemm_f32(r, co, kkc, y, (co, 1), false, col, (kkc, 1), w, (1, kkc));
+    if r <= STREAMING_MAX_ROWS {
+        // Few output pixels (late layers at small batch): stream the weights unpacked.
+        crate::smallm::gemm_nt(r, co, kkc, col, kkc, w, kkc, y, co, false);
+    } else {
+        gemm_f32(r, co, kkc, y, (co, 1), false, col, (kkc, 1), w, (1, kkc));
+    }
 }
+
+/// Up to this many rows (output pixels of a convolution, samples of a dense layer) the forward
+/// product uses the weight-streaming kernel of `smallm.rs` instead of the packing GEMM
+/// (measured crossover on the `paper` shapes: streaming is 2.5-4x faster at 1-16 rows, even at
+/// 64 and 1.5-3x slower from 256 rows).
+pub(crate) const STREAMING_MAX_ROWS: usize = 64;
 
 /// Convolution backward. Adds the weight gradient into `dw` and (when given) the input gradient
 /// into `dx`. `col` and `dcol` are scratch of at least `out_rows * kkc` each.
@@ -252,10 +263,9 @@ pub(crate) fn dense_forward(
     for s in 0..b {
         y[s * o..(s + 1) * o].copy_from_slice(&bias[..o]);
     }
-    if b <= DENSE_REVERSED_MAX_BATCH.load(std::sync::atomic::Ordering::Relaxed) {
-        // Small batch: y^T (o x b) += W (o x i) * x^T (i x b), so GEMM's long dimension is the
-        // output features (the order that makes batch 1 fast).
-        gemm_f32(o, b, i, y, (1, o), true, w, (i, 1), x, (1, i));
+    if b <= DENSE_STREAMING_MAX_BATCH.load(std::sync::atomic::Ordering::Relaxed) {
+        // Small batch: stream the weight rows once (no packing), threads over the outputs.
+        crate::smallm::gemm_nt(b, o, i, x, i, w, i, y, o, true);
     } else {
         gemm_f32(b, o, i, y, (o, 1), true, x, (i, 1), w, (1, i));
     }
@@ -270,10 +280,10 @@ pub(crate) fn dense_forward(
     }
 }
 
-/// Largest batch for which [`dense_forward`] uses the reversed product order (a setting only so
-/// that the timing test can compare both orders).
-pub(crate) static DENSE_REVERSED_MAX_BATCH: std::sync::atomic::AtomicUsize =
-    std::sync::atomic::AtomicUsize::new(4);
+/// Largest batch for which [`dense_forward`] uses the weight-streaming kernel (a setting only so
+/// that the timing test can compare both kernels; [`STREAMING_MAX_ROWS`] by default).
+pub(crate) static DENSE_STREAMING_MAX_BATCH: std::sync::atomic::AtomicUsize =
+    std::sync::atomic::AtomicUsize::new(STREAMING_MAX_ROWS);
 
 /// Dense layer backward. `y` is the layer output (after the activation, used for its sign) and
 /// `dy` its gradient; adds into `dw` (o x i) and `db`, and into `dx` (b x i) when given.
@@ -603,5 +613,77 @@ pub(crate) mod reference {
             }
         }
         y
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    fn min_ms(f: &mut dyn FnMut()) -> f64 {
+        f();
+        let mut t: Vec<f64> = (0..7)
+            .map(|_| {
+                let t0 = std::time::Instant::now();
+                f();
+                t0.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        t.sort_by(|a, b| a.total_cmp(b));
+        t[0]
+    }
+
+    /// Per-layer forward times of the `paper` convolutions:
+    /// `cargo test --release -p mocap-net --lib layer_timings -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "timing printout, not a check"]
+    fn layer_timings() {
+        let batch: usize = std::env::var("LT_BATCH").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
+        let (mut h, mut ci) = (128usize, 3usize);
+        let mut total = 0.0;
+        for co in [64usize, 128, 256, 512, 1024] {
+            for (k, s) in [(5usize, 2usize), (3, 1)] {
+                let g = ConvGeom { batch, h, w: h, ci, co, k, s };
+                let x: Vec<f32> = (0..g.in_len()).map(|i| (i % 7) as f32 * 0.1).collect();
+                let w: Vec<f32> = (0..g.w_len()).map(|i| (i % 5) as f32 * 0.01).collect();
+                let mut col = vec![0.0; g.out_rows() * g.kkc()];
+                let mut y = vec![0.0; g.out_len()];
+                let ms = min_ms(&mut || conv_forward(&g, &x, &w, &mut col, &mut y));
+                let im = min_ms(&mut || im2col(&g, &x, &mut col));
+                let (r, kkc) = (g.out_rows(), g.kkc());
+                let mut y2 = vec![0.0; g.out_len()];
+                let nt = min_ms(&mut || {
+                    im2col(&g, &x, &mut col);
+                    crate::smallm::gemm_nt(r, co, kkc, &col, kkc, &w, kkc, &mut y2, co, false)
+                });
+                let gemm_only = min_ms(&mut || {
+                    gemm_f32(r, co, kkc, &mut y, (co, 1), false, &col, (kkc, 1), &w, (1, kkc))
+                });
+                println!("   gemm only {gemm_only:.2} ms, im2col + gemm_nt {nt:.2} ms");
+                let gf = 2.0 * (g.out_rows() * g.kkc() * co) as f64 / ms / 1e6;
+                println!(
+                    "conv {h}x{h}x{ci} -> {co} k{k} s{s}: {ms:.2} ms ({gf:.0} GFLOP/s), im2col {im:.2} ms"
+                );
+                total += ms;
+                h = g.ho();
+                ci = co;
+            }
+        }
+        let (i, o) = (h * h * ci, 1024);
+        let x: Vec<f32> = (0..batch * i).map(|v| (v % 7) as f32 * 0.1).collect();
+        let w: Vec<f32> = (0..o * i).map(|v| (v % 5) as f32 * 0.01).collect();
+        let bias = vec![0.0; o];
+        let mut y = vec![0.0; batch * o];
+        let ms = min_ms(&mut || dense_forward(batch, i, o, &x, &w, &bias, Some(0.05), &mut y));
+        println!("dense {i} -> {o}: {ms:.2} ms");
+        let nt =
+            min_ms(&mut || crate::smallm::gemm_nt(batch, o, i, &x, i, &w, i, &mut y, o, false));
+        let rd = min_ms(&mut || {
+            let s: f32 = w.par_chunks(1 << 16).map(|c| c.iter().sum::<f32>()).sum();
+            std::hint::black_box(s);
+        });
+        println!("   gemm_nt {nt:.2} ms, reading the weights (sum) {rd:.2} ms");
+        total += ms;
+        println!("total {total:.2} ms");
     }
 }

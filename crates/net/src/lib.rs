@@ -49,6 +49,7 @@ mod head;
 mod kernels;
 mod model;
 mod ops;
+mod smallm;
 
 pub use checkpoint::read_config;
 pub use config::{

@@ -594,15 +594,16 @@ mod tests {
         let b = Param::new(&dev, (1024,), rand_vec(&mut rng, 1024)).unwrap();
         let x = rand_vec(&mut rng, 16384);
         use std::sync::atomic::Ordering::Relaxed;
-        for (order, max_b) in [("reversed (W x^T)", 4), ("direct (x W^T)", 0)] {
-            crate::kernels::DENSE_REVERSED_MAX_BATCH.store(max_b, Relaxed);
+        let streaming = crate::kernels::STREAMING_MAX_ROWS;
+        for (order, max_b) in [("weight-streaming", streaming), ("packing GEMM (x W^T)", 0)] {
+            crate::kernels::DENSE_STREAMING_MAX_BATCH.store(max_b, Relaxed);
             let ms = median(&mut || {
                 let xt = dev.tensor_from_vec(x.clone(), (1, 16384));
                 let _ = dense(xt, &w, &b, None, &pool, true).unwrap();
             });
             println!("mocap-net dense 16384 -> 1024, batch 1, {order}: {ms:.2} ms");
         }
-        crate::kernels::DENSE_REVERSED_MAX_BATCH.store(4, Relaxed);
+        crate::kernels::DENSE_STREAMING_MAX_BATCH.store(streaming, Relaxed);
         let gamma = Param::new(&dev, (64,), vec![1.0; 64]).unwrap();
         let beta = Param::new(&dev, (64,), vec![0.0; 64]).unwrap();
         let xv = rand_vec(&mut rng, 8 * 64 * 64 * 64);
