@@ -15,6 +15,10 @@ use mocap_visibility::{simd_name, MeshBvh, Traversal, UpdatePolicy, DEFAULT_EPS}
 fn main() {
     let rounds: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(15);
     let scene = body_scene::body_scene(16);
+    if std::env::var("QUALITY_AB").is_ok() {
+        quality_ab(&scene, rounds);
+        return;
+    }
     let faces = &scene.faces;
     // `reference` keeps obvhs's tree refitted for the single-ray traversal; `bvh` is the default.
     let mut reference = MeshBvh::build(&scene.frames[0], faces).unwrap();
@@ -54,5 +58,43 @@ fn main() {
     for (name, t) in ["single-ray (obvhs)", "packet", "refit"].iter().zip(ts.iter_mut()) {
         t.sort_by(|x, y| x.total_cmp(y));
         println!("{name:>20}: median {:.3} ms, min {:.3}", t[t.len() / 2], t[0]);
+    }
+}
+
+/// Build time and packet trace time per build quality, interleaved.
+fn quality_ab(scene: &body_scene::Scene, rounds: usize) {
+    use mocap_visibility::BuildQuality as Q;
+    let qs = [Q::VeryFast, Q::Fast, Q::Medium];
+    let faces = &scene.faces;
+    let last = scene.frames.len() - 1;
+    let mut vis = vec![false; faces.len()];
+    let mut tb = vec![Vec::new(); qs.len()];
+    let mut tt = vec![Vec::new(); qs.len()];
+    let mut tr = vec![Vec::new(); qs.len()];
+    for _ in 0..rounds {
+        for (k, &q) in qs.iter().enumerate() {
+            let t = Instant::now();
+            let mut b = MeshBvh::build_with(&scene.frames[0], faces, q).unwrap();
+            tb[k].push(t.elapsed().as_secs_f64() * 1e3);
+            let t = Instant::now();
+            b.facet_visibility_serial(DEFAULT_EPS, &mut vis).unwrap();
+            tt[k].push(t.elapsed().as_secs_f64() * 1e3);
+            b.update(&scene.frames[last], UpdatePolicy::Refit).unwrap();
+            let t = Instant::now();
+            b.facet_visibility_serial(DEFAULT_EPS, &mut vis).unwrap();
+            tr[k].push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    for (k, q) in qs.iter().enumerate() {
+        let m = |v: &mut Vec<f64>| {
+            v.sort_by(|x, y| x.total_cmp(y));
+            v[v.len() / 2]
+        };
+        println!(
+            "{q:?}: build {:.3} ms, packet rays {:.3} ms fresh, {:.3} ms after refit to frame {last}",
+            m(&mut tb[k]),
+            m(&mut tt[k]),
+            m(&mut tr[k])
+        );
     }
 }

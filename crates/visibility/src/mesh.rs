@@ -34,6 +34,9 @@ pub(crate) struct Tri {
     pub nc: [f32; 3],
     pub n: [f32; 3],
     pub det: f32,
+    /// The centroid `(a + b + c) / 3` (the facet ray's direction), in the cache line's spare
+    /// bytes.
+    pub c: [f32; 3],
 }
 
 /// `d . v` evaluated as `(x + y) + z` (the order of glam's SSE2 `Vec3A::dot` and of the packet
@@ -52,7 +55,18 @@ impl Tri {
             nc: a.cross(b).to_array(),
             n: n.to_array(),
             det: n.dot(a),
+            c: ((a + b + c) * (1.0 / 3.0)).to_array(),
         }
+    }
+
+    /// Whether the triangle has zero area (in f32): it is never visible, never hit.
+    pub fn is_degenerate(&self) -> bool {
+        self.n == [0.0; 3]
+    }
+
+    /// The centroid.
+    pub fn centroid(&self) -> Vec3A {
+        Vec3A::from_array(self.c)
     }
 
     /// `(t, [wa, wb, wc])` of the hit of the ray `t d`, `t` in `[tmin, tmax]`.
@@ -89,24 +103,6 @@ impl Tri {
             }
         }
         f32::INFINITY
-    }
-}
-
-/// Corner positions of a triangle (BVH slot order), for boxes, centroids and degeneracy.
-#[derive(Clone, Copy, Debug, Default)]
-pub(crate) struct Corners(pub [Vec3A; 3]);
-
-impl Corners {
-    /// Whether the triangle has zero area (in f32): it is never visible.
-    pub fn is_degenerate(&self) -> bool {
-        let [a, b, c] = self.0;
-        (b - a).cross(c - a) == Vec3A::ZERO
-    }
-
-    /// The centroid.
-    pub fn centroid(&self) -> Vec3A {
-        let [a, b, c] = self.0;
-        (a + b + c) * (1.0 / 3.0)
     }
 }
 
@@ -174,8 +170,6 @@ pub struct MeshBvh {
     pub(crate) bvh: Option<Bvh2>,
     /// Triangles in BVH slot order (intersection data).
     pub(crate) tris: Vec<Tri>,
-    /// Their corners, same order.
-    pub(crate) corners: Vec<Corners>,
     /// BVH slot -> face index.
     pub(crate) slot_face: Vec<u32>,
     pub(crate) faces: Vec<[u32; 3]>,
@@ -249,7 +243,6 @@ impl MeshBvh {
         let mut m = MeshBvh {
             bvh: None,
             tris: Vec::new(),
-            corners: Vec::new(),
             slot_face: Vec::new(),
             faces: faces.to_vec(),
             num_vertices: vertices.len(),
@@ -287,7 +280,6 @@ impl MeshBvh {
         if self.faces.is_empty() {
             self.bvh = None;
             self.tris.clear();
-            self.corners.clear();
             self.slot_face.clear();
             self.flat = Flat::default();
             self.ray_order.clear();
@@ -306,16 +298,24 @@ impl MeshBvh {
         let bvh = build_bvh2_from_tris(&tris, self.quality.params(), &mut Duration::default());
         self.slot_face.clear();
         self.slot_face.extend_from_slice(&bvh.primitive_indices);
-        self.corners.clear();
-        self.corners.extend(self.slot_face.iter().map(|&i| {
-            let t = &tris[i as usize];
-            Corners([t.v0, t.v1, t.v2])
-        }));
         self.tris.clear();
-        self.tris.extend(self.corners.iter().map(|c| Tri::new(c.0[0], c.0[1], c.0[2])));
+        self.tris.extend(self.slot_face.iter().map(|&i| {
+            let t = &tris[i as usize];
+            Tri::new(t.v0, t.v1, t.v2)
+        }));
         self.flat = Flat::from_bvh2(&bvh);
-        self.flat.refit(&self.corners);
-        self.ray_order = direction_order(&self.corners);
+        let slot_face = &self.slot_face;
+        self.flat.refit(|first, count| {
+            let mut lo = Vec3A::splat(f32::INFINITY);
+            let mut hi = Vec3A::splat(f32::NEG_INFINITY);
+            for &f in &slot_face[first..first + count] {
+                let t = &tris[f as usize];
+                lo = lo.min(t.v0.min(t.v1).min(t.v2));
+                hi = hi.max(t.v0.max(t.v1).max(t.v2));
+            }
+            (lo, hi)
+        });
+        self.ray_order = direction_order(&self.tris);
         self.ray_order_face.clear();
         self.ray_order_face.extend(self.ray_order.iter().map(|&s| self.slot_face[s as usize]));
         self.bvh = Some(bvh);
@@ -382,18 +382,24 @@ impl MeshBvh {
             return;
         }
         self.refits += 1;
-        for ((t, c), &fi) in self.tris.iter_mut().zip(self.corners.iter_mut()).zip(&self.slot_face)
-        {
-            let f = self.faces[fi as usize];
-            let (a, b, cc) = (
-                v3(vertices[f[0] as usize]),
-                v3(vertices[f[1] as usize]),
-                v3(vertices[f[2] as usize]),
-            );
-            *c = Corners([a, b, cc]);
-            *t = Tri::new(a, b, cc);
-        }
-        self.flat.refit(&self.corners);
+        // One pass, leaf by leaf: the new intersection data of each slot and the leaf's box.
+        let (tris, slot_face, faces) = (&mut self.tris, &self.slot_face, &self.faces);
+        self.flat.refit(|first, count| {
+            let mut lo = Vec3A::splat(f32::INFINITY);
+            let mut hi = Vec3A::splat(f32::NEG_INFINITY);
+            for s in first..first + count {
+                let f = faces[slot_face[s] as usize];
+                let (a, b, c) = (
+                    v3(vertices[f[0] as usize]),
+                    v3(vertices[f[1] as usize]),
+                    v3(vertices[f[2] as usize]),
+                );
+                tris[s] = Tri::new(a, b, c);
+                lo = lo.min(a.min(b).min(c));
+                hi = hi.max(a.max(b).max(c));
+            }
+            (lo, hi)
+        });
         self.single_ray_tree_fresh = false;
         if self.keep_single_ray_tree {
             self.refit_obvhs();
@@ -402,18 +408,16 @@ impl MeshBvh {
 
     fn refit_obvhs(&mut self) {
         let Some(bvh) = &mut self.bvh else { return };
+        // The flat tree has the same leaves (padded boxes: conservative for obvhs too).
+        let mut by_first = vec![None; self.tris.len()];
+        for (first, lo, hi) in self.flat.leaf_boxes() {
+            by_first[first] = Some((lo, hi));
+        }
         for node in bvh.nodes.iter_mut() {
             if node.is_leaf() {
-                let (a, n) = (node.first_index as usize, node.prim_count as usize);
-                let mut lo = Vec3A::splat(f32::INFINITY);
-                let mut hi = Vec3A::splat(f32::NEG_INFINITY);
-                for c in &self.corners[a..a + n] {
-                    for p in c.0 {
-                        lo = lo.min(p);
-                        hi = hi.max(p);
-                    }
+                if let Some(&Some((lo, hi))) = by_first.get(node.first_index as usize) {
+                    node.set_aabb(obvhs::aabb::Aabb::new(lo, hi));
                 }
-                node.set_aabb(obvhs::aabb::Aabb::new(lo, hi));
             }
         }
         bvh.refit_all();
@@ -492,11 +496,8 @@ fn spread3(x: u32) -> u64 {
 
 /// BVH slots sorted by the Morton code of their facet ray's unit direction (camera centre to
 /// centroid), so that consecutive rays, traced as one packet, point almost the same way.
-pub(crate) fn direction_order(corners: &[Corners]) -> Vec<u32> {
-    if std::env::var("MOCAP_VIS_ORDER").is_ok_and(|v| v == "slot") {
-        return (0..corners.len() as u32).collect();
-    }
-    let mut keys: Vec<u64> = corners
+pub(crate) fn direction_order(tris: &[Tri]) -> Vec<u32> {
+    let mut keys: Vec<u64> = tris
         .iter()
         .enumerate()
         .map(|(s, c)| {

@@ -23,7 +23,9 @@
 //! The kernels are plain loops over `[f32; W]` arrays, compiled three times (AVX-512, AVX2 and
 //! the baseline target) and chosen at run time; the compiler vectorises them.
 
-use crate::mesh::{Corners, Tri};
+use glam::Vec3A;
+
+use crate::mesh::Tri;
 
 /// Rays per packet.
 pub(crate) const W: usize = 16;
@@ -84,61 +86,80 @@ impl Flat {
             };
             return Self { nodes: vec![n] };
         }
-        let mut nodes = vec![Node::default()];
-        let mut stack = vec![(0usize, 0usize)];
-        while let Some((s, d)) = stack.pop() {
+        // Depth-first preorder (a node, then its first child's subtree, then the second's):
+        // the first child sits next to its parent in memory.
+        let mut nodes: Vec<Node> = Vec::new();
+        // (obvhs node, parent in `nodes`, which child of the parent)
+        let mut stack = vec![(0usize, usize::MAX, 0usize)];
+        while let Some((s, parent, which)) = stack.pop() {
+            let me = nodes.len();
+            nodes.push(Node::default());
+            if parent != usize::MAX {
+                nodes[parent].child[which] = me as u32;
+            }
             let first = src[s].first_index as usize;
-            for c in 0..2 {
+            for c in (0..2).rev() {
                 let cs = &src[first + c];
                 if cs.is_leaf() {
-                    nodes[d].child[c] = cs.first_index;
-                    nodes[d].count[c] = cs.prim_count as u16;
+                    nodes[me].child[c] = cs.first_index;
+                    nodes[me].count[c] = cs.prim_count as u16;
                 } else {
-                    nodes[d].child[c] = nodes.len() as u32;
-                    nodes.push(Node::default());
-                    stack.push((first + c, nodes.len() - 1));
+                    stack.push((first + c, me, c));
                 }
             }
         }
         Self { nodes }
     }
 
-    /// Recomputes every box from the triangles' corners (BVH slot order), leaves padded.
-    pub fn refit(&mut self, corners: &[Corners]) {
+    /// Recomputes every box, bottom-up; `leaf(first, count)` returns the box of the triangles
+    /// in BVH slots `first..first + count` (and may update them); leaf boxes are padded.
+    pub fn refit(&mut self, mut leaf: impl FnMut(usize, usize) -> (Vec3A, Vec3A)) {
         for i in (0..self.nodes.len()).rev() {
-            let mut lo = [[0.0f32; 3]; 2];
-            let mut hi = [[0.0f32; 3]; 2];
+            let mut lo = [Vec3A::ZERO; 2];
+            let mut hi = [Vec3A::ZERO; 2];
             for c in 0..2 {
                 let n = &self.nodes[i];
-                let (l, h) = if n.count[c] > 0 {
-                    let a = n.child[c] as usize;
-                    leaf_box(&corners[a..a + n.count[c] as usize])
+                (lo[c], hi[c]) = if n.count[c] > 0 {
+                    let (l, h) = leaf(n.child[c] as usize, n.count[c] as usize);
+                    let m = l.abs().max(h.abs()) * PAD + Vec3A::splat(f32::MIN_POSITIVE);
+                    (l - m, h + m)
                 } else {
                     let ch = &self.nodes[n.child[c] as usize];
-                    let mut l = [0.0f32; 3];
-                    let mut h = [0.0f32; 3];
-                    for k in 0..3 {
-                        l[k] = ch.lo[k][0].min(ch.lo[k][1]);
-                        h[k] = ch.hi[k][0].max(ch.hi[k][1]);
-                    }
-                    (l, h)
+                    let l0 = Vec3A::new(ch.lo[0][0], ch.lo[1][0], ch.lo[2][0]);
+                    let l1 = Vec3A::new(ch.lo[0][1], ch.lo[1][1], ch.lo[2][1]);
+                    let h0 = Vec3A::new(ch.hi[0][0], ch.hi[1][0], ch.hi[2][0]);
+                    let h1 = Vec3A::new(ch.hi[0][1], ch.hi[1][1], ch.hi[2][1]);
+                    (l0.min(l1), h0.max(h1))
                 };
-                lo[c] = l;
-                hi[c] = h;
             }
             let n = &mut self.nodes[i];
-            let mut best = (0usize, -1.0f32);
+            let (l0, l1, h0, h1) =
+                (lo[0].to_array(), lo[1].to_array(), hi[0].to_array(), hi[1].to_array());
             for k in 0..3 {
-                n.lo[k] = [lo[0][k], lo[1][k]];
-                n.hi[k] = [hi[0][k], hi[1][k]];
-                let dc = (lo[1][k] + hi[1][k]) - (lo[0][k] + hi[0][k]);
-                if dc.abs() > best.1 {
-                    best = (k, dc.abs());
-                }
+                n.lo[k] = [l0[k], l1[k]];
+                n.hi[k] = [h0[k], h1[k]];
             }
-            let dc = (lo[1][best.0] + hi[1][best.0]) - (lo[0][best.0] + hi[0][best.0]);
-            n.order = best.0 as u32 | (((dc < 0.0) as u32) << 2);
+            // Twice the centre difference of the children; order along its largest axis.
+            let dc = ((lo[1] + hi[1]) - (lo[0] + hi[0])).to_array();
+            let axis = if dc[0].abs() >= dc[1].abs() && dc[0].abs() >= dc[2].abs() {
+                0
+            } else if dc[1].abs() >= dc[2].abs() {
+                1
+            } else {
+                2
+            };
+            n.order = axis as u32 | (((dc[axis] < 0.0) as u32) << 2);
         }
+    }
+
+    /// `(first slot, lo, hi)` of every leaf (padded boxes).
+    pub fn leaf_boxes(&self) -> impl Iterator<Item = (usize, Vec3A, Vec3A)> + '_ {
+        self.nodes.iter().flat_map(|n| {
+            (0..2).filter(move |&c| n.count[c] > 0).map(move |c| {
+                let lo = Vec3A::new(n.lo[0][c], n.lo[1][c], n.lo[2][c]);
+                (n.child[c] as usize, lo, Vec3A::new(n.hi[0][c], n.hi[1][c], n.hi[2][c]))
+            })
+        })
     }
 
     /// The root box (`None` for an empty tree).
@@ -173,26 +194,6 @@ impl Flat {
         }
         inner / root
     }
-}
-
-fn leaf_box(corners: &[Corners]) -> ([f32; 3], [f32; 3]) {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for c in corners {
-        for p in c.0 {
-            let p = p.to_array();
-            for k in 0..3 {
-                lo[k] = lo[k].min(p[k]);
-                hi[k] = hi[k].max(p[k]);
-            }
-        }
-    }
-    for k in 0..3 {
-        let m = lo[k].abs().max(hi[k].abs()) * PAD + f32::MIN_POSITIVE;
-        lo[k] -= m;
-        hi[k] += m;
-    }
-    (lo, hi)
 }
 
 #[inline(always)]
@@ -476,7 +477,6 @@ dispatch! {
     fn occlusion_chunk(
         nodes: &[Node],
         tris: &[Tri],
-        corners: &[Corners],
         order: &[u32],
         tmax0: f32,
         out: &mut [bool],
@@ -486,8 +486,8 @@ dispatch! {
             let mut p = Packet::new();
             for (i, &s) in ord.iter().enumerate() {
                 let s = s as usize;
-                let c = corners[s].centroid().to_array();
-                let ok = tris[s].n != [0.0; 3] && c != [0.0; 3];
+                let c = tris[s].c;
+                let ok = !tris[s].is_degenerate() && c != [0.0; 3];
                 for a in 0..3 {
                     p.d[a][i] = c[a];
                 }

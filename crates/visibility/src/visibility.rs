@@ -99,23 +99,14 @@ impl MeshBvh {
 
     fn packet_visibility(&self, tmax: f32, parallel: bool, out: &mut [bool]) {
         let mut by_order = vec![false; self.tris.len()];
-        let (nodes, tris, corners) = (&self.flat.nodes, &self.tris, &self.corners);
+        let (nodes, tris) = (&self.flat.nodes, &self.tris);
         if parallel {
             by_order
                 .par_chunks_mut(RAYS_PER_TASK)
                 .zip(self.ray_order.par_chunks(RAYS_PER_TASK))
-                .for_each(|(o, ord)| {
-                    crate::packet::occlusion_chunk(nodes, tris, corners, ord, tmax, o)
-                });
+                .for_each(|(o, ord)| crate::packet::occlusion_chunk(nodes, tris, ord, tmax, o));
         } else {
-            crate::packet::occlusion_chunk(
-                nodes,
-                tris,
-                corners,
-                &self.ray_order,
-                tmax,
-                &mut by_order,
-            );
+            crate::packet::occlusion_chunk(nodes, tris, &self.ray_order, tmax, &mut by_order);
         }
         for (&f, &v) in self.ray_order_face.iter().zip(&by_order) {
             out[f as usize] = v;
@@ -159,9 +150,9 @@ impl MeshBvh {
     /// (any hit on the segment hides the facet).
     #[inline]
     fn slot_visible(&self, slot: usize, tmax: f32, last: &mut u32) -> bool {
-        let corners = &self.corners[slot];
-        let c = corners.centroid();
-        if corners.is_degenerate() || c == Vec3A::ZERO {
+        let tri = &self.tris[slot];
+        let c = tri.centroid();
+        if tri.is_degenerate() || c == Vec3A::ZERO {
             return false;
         }
         if let Some(occ) = self.tris.get(*last as usize) {
@@ -197,7 +188,7 @@ impl MeshBvh {
             .map(|ord| {
                 let mut p = Packet::new();
                 for (i, &s) in ord.iter().enumerate() {
-                    let c = self.corners[s as usize].centroid().to_array();
+                    let c = self.tris[s as usize].c;
                     for a in 0..3 {
                         p.d[a][i] = c[a];
                     }
@@ -226,7 +217,7 @@ impl MeshBvh {
     /// The facet centroids (camera frame) in face order.
     pub fn centroids(&self) -> Vec<[f32; 3]> {
         let mut c = vec![[0.0; 3]; self.faces.len()];
-        for (t, &f) in self.corners.iter().zip(&self.slot_face) {
+        for (t, &f) in self.tris.iter().zip(&self.slot_face) {
             c[f as usize] = t.centroid().to_array();
         }
         c
