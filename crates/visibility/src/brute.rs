@@ -131,3 +131,32 @@ pub fn brute_force_render(
     }
     r
 }
+
+/// Facet visibility by the documented rule with the BVH's own f32 ray/triangle test, every
+/// facet's segment against every triangle: the answer any correct traversal of the f32 BVH must
+/// reproduce exactly (each per-triangle decision is the same; only the search differs). `None`
+/// when a face index is out of range.
+pub fn exhaustive_facet_visibility_f32(
+    vertices: &[[f32; 3]],
+    faces: &[[u32; 3]],
+    eps: f32,
+) -> Option<Vec<bool>> {
+    crate::mesh::check_faces(faces, vertices.len()).ok()?;
+    let v = |i: u32| {
+        let p = vertices[i as usize];
+        glam::Vec3A::new(p[0], p[1], p[2])
+    };
+    let tris: Vec<crate::mesh::Tri> =
+        faces.iter().map(|f| crate::mesh::Tri::new(v(f[0]), v(f[1]), v(f[2]))).collect();
+    Some(
+        tris.iter()
+            .map(|t| {
+                let c = t.centroid();
+                if t.is_degenerate() || c == glam::Vec3A::ZERO {
+                    return false;
+                }
+                !tris.iter().any(|o| o.intersect_w(c, 0.0, 1.0 - eps).is_some())
+            })
+            .collect(),
+    )
+}
