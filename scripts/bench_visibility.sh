@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# Facet visibility and rendering: mocap-visibility (obvhs) beside Embree (embreex) and Open3D's
+# Facet visibility and rendering: mocap-visibility (BVH built by obvhs, traced by its own packet
+# traversal) beside Embree (embreex) and Open3D's
 # RaycastingScene on the identical mesh and rays, 1 and 2 threads, in one invocation.
 #
 #   scripts/bench_visibility.sh            # REPS=51, waits for an idle machine per round
 #   REPS=21 IDLE_POLLS=8 scripts/bench_visibility.sh   # quicker, on a busy machine
 #
-# The Rust side (crates/visibility/examples/visibility_peer.rs) times, on the built-in 6890-vertex
+# The Rust side (crates/visibility/examples/visibility_peer.rs; packet traversal, and the old obvhs
+# single-ray traversal on the same rays for comparison) times, on the built-in 6890-vertex
 # body posed through 16 frames of motion: BVH build, refit, all 13776 facet occlusion rays,
 # per-frame totals (refit or rebuild + rays; one frame at a time and frames in parallel),
 # rendering 128x128 and 256x256, and one brute-force f64 frame; it exports the frame-0 mesh and
@@ -30,11 +32,15 @@ r = json.load(open(f"{out}/rust_results_{t}thr.json"))
 p = json.load(open(f"{out}/py_results_{t}thr.json"))
 best = min(p["embreex"]["frame"], p["open3d"]["frame"])
 name = "embreex" if p["embreex"]["frame"] <= p["open3d"]["frame"] else "open3d"
-print(f"--- ratios, {t} thread(s) (peer per frame = scene build + facet rays; faster peer: {name} {best:.3f} ms)")
+print(f"--- ratios, {t} thread(s) (peer per frame = scene build + facet rays; faster peer: {name} {best:.3f} ms; "
+      f"rust packet kernels: {r['simd']})")
 for key, label in [("frame_refit", "refit + rays, frame by frame"), ("frame_batch", "16-frame batch, per frame"),
                    ("frame_build", "rebuild + rays, frame by frame")]:
     print(f"  rust {label}: {r[key]:.3f} ms -> {best / r[key]:.2f}x faster than {name}; "
           f"{r['brute'] / r[key]:.0f}x brute force ({r['brute']:.0f} ms, f64, 1 thread)")
+print(f"  rust facet rays alone: packets {r['occl']:.3f} ms vs obvhs single rays {r['occl_single']:.3f} ms "
+      f"({r['occl_single'] / r['occl']:.2f}x, same process; sets differ on {r['single_diff']}); "
+      f"embreex occluded {p['embreex']['occl']:.3f}, open3d test_occlusions {p['open3d']['occl']:.3f}")
 for n in (128, 256):
     e, o = p["embreex"][f"render{n}"], p["open3d"][f"render{n}"]
     print(f"  render {n}x{n}: rust {r[f'render{n}']:.3f} ms, embreex {e:.3f} ({e / r[f'render{n}']:.2f}x), "

@@ -81,8 +81,8 @@ def agreement(name, strict_ids, visible_occ):
     strict = strict_ids == np.arange(nf)
     d_strict = int((strict != rust_strict).sum())
     d_occ = int((visible_occ != rust_occ).sum())
-    print(f"  {name}: strict-visible {int(strict.sum())} (obvhs {int(rust_strict.sum())}, differ {d_strict}); "
-          f"occlusion-visible {int(visible_occ.sum())} (obvhs {int(rust_occ.sum())}, differ {d_occ})")
+    print(f"  {name}: strict-visible {int(strict.sum())} (rust {int(rust_strict.sum())}, differ {d_strict}); "
+          f"occlusion-visible {int(visible_occ.sum())} (rust {int(rust_occ.sum())}, differ {d_occ})")
     return {"strict": int(strict.sum()), "strict_diff": d_strict, "occl_visible": int(visible_occ.sum()),
             "occl_diff": d_occ}
 

@@ -16,7 +16,8 @@ use std::time::Instant;
 
 use mocap_visibility::brute::brute_force_facet_visibility;
 use mocap_visibility::{
-    visibility_batch, BatchOptions, Intrinsics, MeshBvh, UpdatePolicy, DEFAULT_EPS, NO_FACE,
+    simd_name, visibility_batch, BatchOptions, Intrinsics, MeshBvh, Traversal, UpdatePolicy,
+    DEFAULT_EPS, NO_FACE,
 };
 
 fn stat() -> (u64, u64) {
@@ -94,7 +95,11 @@ fn main() {
     let faces = &scene.faces;
     let v0 = &scene.frames[0];
     let nf = faces.len();
-    println!("mesh V={} F={nf}, rust threads={threads}, reps={reps}", v0.len());
+    println!(
+        "mesh V={} F={nf}, rust threads={threads}, reps={reps}, packet kernels: {}",
+        v0.len(),
+        simd_name()
+    );
     let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
     for v in v0 {
         for k in 0..3 {
@@ -129,7 +134,7 @@ fn main() {
         bvh.facet_visibility(DEFAULT_EPS, &mut vis).unwrap();
         write_raw(&out.join("vis_occlusion.u8"), &vis, |x: bool| vec![x as u8]);
         let strict = ids.iter().enumerate().filter(|&(k, &i)| i as usize == k).count();
-        println!("obvhs: strict-visible {strict}, occlusion-visible (eps {DEFAULT_EPS}) {}", vis.iter().filter(|&&v| v).count());
+        println!("rust: strict-visible {strict}, occlusion-visible (eps {DEFAULT_EPS}) {}", vis.iter().filter(|&&v| v).count());
         let mut renders = serde_json::Map::new();
         for n in [128u32, 256] {
             let intr = Intrinsics::new(200.0 * n as f32 / 128.0, [(n as f32 - 1.0) * 0.5; 2], n, n);
@@ -163,6 +168,12 @@ fn main() {
         });
         let t_occ = med(reps, || bvh.facet_visibility(DEFAULT_EPS, &mut vis).unwrap());
         let t_occ_serial = med(reps, || bvh.facet_visibility_serial(DEFAULT_EPS, &mut vis).unwrap());
+        // The previous traversal (obvhs single rays), same rays, for the record.
+        let mut vis_single = vis.clone();
+        let t_occ_single = med(reps, || {
+            bvh.facet_visibility_with(DEFAULT_EPS, Traversal::SingleRay, true, &mut vis_single).unwrap()
+        });
+        let single_diff = vis.iter().zip(&vis_single).filter(|(a, b)| a != b).count();
         let mut ids2 = ids.clone();
         let mut ts2 = ts.clone();
         let t_closest = med(reps, || bvh.facet_closest_hits(&mut ids2, &mut ts2).unwrap());
@@ -195,6 +206,10 @@ fn main() {
             "rust: build {t_build:.3} | refit {t_refit:.3} | occlusion rays {t_occ:.3} (serial {t_occ_serial:.3}) | closest {t_closest:.3} ms"
         );
         println!(
+            "rust occlusion rays: packets {t_occ:.3} ms vs obvhs single rays {t_occ_single:.3} ms ({:.2}x; visible sets differ on {single_diff})",
+            t_occ_single / t_occ
+        );
+        println!(
             "rust per frame: refit(auto)+rays {t_refit_frame:.3} | build+rays {t_build_frame:.3} | batch of {nframes} frames {t_batch:.3} per frame"
         );
         println!(
@@ -212,7 +227,8 @@ fn main() {
         println!("brute force (f64, 1 thread): {t_brute:.1} ms, facet-set diff vs obvhs {diff}");
         let mut j = serde_json::json!({
             "threads": threads, "nf": nf, "build": t_build, "refit": t_refit, "occl": t_occ,
-            "occl_serial": t_occ_serial, "closest": t_closest, "frame_refit": t_refit_frame,
+            "occl_serial": t_occ_serial, "occl_single": t_occ_single, "single_diff": single_diff,
+            "simd": simd_name(), "closest": t_closest, "frame_refit": t_refit_frame,
             "frame_build": t_build_frame, "frame_batch": t_batch, "far_refit": t_far_refit,
             "far_fresh": t_far_fresh, "brute": t_brute, "brute_diff": diff,
         });

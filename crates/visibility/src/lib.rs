@@ -1,17 +1,21 @@
-//! Ray-cast visibility and rendering with an obvhs BVH.
+//! Ray-cast visibility and rendering with a BVH built by obvhs and traced by ray packets.
 //!
 //! The camera sits at the origin looking down +z with OpenCV axes (x right, y down); meshes are
 //! given in that camera frame (e.g. `Camera::to_camera` of the camera crate applied to the SMPL
-//! vertices). [`MeshBvh`] holds an obvhs BVH2 (PLOC build, [`BuildQuality`]) over the
-//! triangles with a watertight ray/triangle test for rays from the camera; per frame it is
-//! refitted or rebuilt ([`UpdatePolicy`]). On it:
+//! vertices). [`MeshBvh`] holds a BVH2 over the triangles, built by obvhs (PLOC,
+//! [`BuildQuality`]) and copied into this crate's flat layout, which it refits per frame
+//! ([`UpdatePolicy`]). Queries run as packets of 16 rays with neighbouring directions, with
+//! SIMD box and triangle tests (AVX-512, AVX2 or baseline, chosen at run time:
+//! [`simd_name`]) and a watertight ray/triangle test for rays from the camera. On it:
 //! - [`MeshBvh::facet_visibility`]: the paper's facet visibility (a ray from the camera centre
 //!   through each facet centroid), in a robust, documented form; [`vertex_visibility`] derives
 //!   the vertices of visible facets; [`visibility_batch`] runs a batch of frames in parallel;
+//!   [`Traversal::SingleRay`] is obvhs's single-ray traversal, kept as a reference;
 //! - [`MeshBvh::render`]: per-pixel face id, depth and barycentrics ([`Render`]), from which RGB,
 //!   masks, part labels and exact optical flow follow ([`Render::interpolate`]).
 //!
-//! The module [`brute`] is the brute-force f64 reference both are tested against;
+//! The module [`brute`] holds the brute-force f64 reference both are tested against (and the
+//! exhaustive f32 scan that any traversal must match exactly);
 //! [`shapes`] makes procedural test meshes.
 //!
 //! ```

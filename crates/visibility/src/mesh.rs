@@ -162,9 +162,9 @@ impl Default for UpdatePolicy {
     }
 }
 
-/// A BVH2 (obvhs, PLOC) over a triangle mesh in the camera frame, with the triangles stored in
-/// BVH order. The mesh topology (`faces`) is fixed; vertex positions change with
-/// [`MeshBvh::update`].
+/// A BVH2 over a triangle mesh in the camera frame, built by obvhs (PLOC) and kept in this
+/// crate's flat layout for the packet traversal, with the triangles stored in BVH order. The
+/// mesh topology (`faces`) is fixed; vertex positions change with [`MeshBvh::update`].
 #[derive(Clone)]
 pub struct MeshBvh {
     pub(crate) bvh: Option<Bvh2>,
@@ -433,15 +433,15 @@ impl MeshBvh {
 
     /// One ray through the packet traversal (the other lanes unused).
     fn single_packet(&self, d: Vec3A, tmin: f32, tmax: f32, closest: bool) -> Option<usize> {
-        if !(tmin <= tmax) || self.flat.nodes.is_empty() || !d.is_finite() {
+        if tmin.is_nan() || tmax.is_nan() || tmin > tmax {
+            return None;
+        }
+        if self.flat.nodes.is_empty() || !d.is_finite() {
             return None;
         }
         let mut p = Packet::new();
         p.tmin = tmin;
-        for (a, x) in d.to_array().into_iter().enumerate() {
-            p.d[a][0] = x;
-        }
-        p.tmax[0] = tmax;
+        p.set(0, d.to_array(), tmax);
         let mut stack = Vec::new();
         crate::packet::trace_packet(&self.flat.nodes, &self.tris, closest, &mut p, &mut stack);
         (p.slot[0] != u32::MAX).then_some(p.slot[0] as usize)

@@ -23,6 +23,9 @@
 //! The kernels are plain loops over `[f32; W]` arrays, compiled three times (AVX-512, AVX2 and
 //! the baseline target) and chosen at run time; the compiler vectorises them.
 
+// The kernels index several per-lane arrays in step.
+#![allow(clippy::needless_range_loop)]
+
 use glam::Vec3A;
 
 use crate::mesh::Tri;
@@ -331,6 +334,15 @@ impl Packet {
         }
     }
 
+    /// Sets lane `i` to the ray `t d`, `t` up to `tmax`.
+    #[inline]
+    pub fn set(&mut self, i: usize, d: [f32; 3], tmax: f32) {
+        for (a, x) in d.into_iter().enumerate() {
+            self.d[a][i] = x;
+        }
+        self.tmax[i] = tmax;
+    }
+
     /// Lanes still tracing (`tmax >= tmin`), as a bit mask.
     #[inline(always)]
     fn live<const L: u8>(&self) -> u32 {
@@ -488,10 +500,7 @@ dispatch! {
                 let s = s as usize;
                 let c = tris[s].c;
                 let ok = !tris[s].is_degenerate() && c != [0.0; 3];
-                for a in 0..3 {
-                    p.d[a][i] = c[a];
-                }
-                p.tmax[i] = if ok { tmax0 } else { f32::NEG_INFINITY };
+                p.set(i, c, if ok { tmax0 } else { f32::NEG_INFINITY });
             }
             trace::<false, L>(nodes, tris, &mut p, &mut stack);
             for (i, v) in o.iter_mut().enumerate() {

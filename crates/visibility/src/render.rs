@@ -172,10 +172,7 @@ impl MeshBvh {
                         let (i, j) = (ti * TILE + l % TILE, l / TILE);
                         if i < w && j < rows {
                             let d = intrinsics.pixel_dir(i as f32, (b * TILE + j) as f32);
-                            for a in 0..3 {
-                                p.d[a][l] = d[a];
-                            }
-                            p.tmax[l] = f32::INFINITY;
+                            p.set(l, d, f32::INFINITY);
                         }
                     }
                     p

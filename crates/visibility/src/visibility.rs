@@ -11,7 +11,7 @@ use crate::packet::{Packet, W};
 pub const DEFAULT_EPS: f32 = 1e-5;
 
 /// Rays per parallel task inside one frame (a multiple of the packet width).
-const RAYS_PER_TASK: usize = 2048;
+const RAYS_PER_TASK: usize = 1024;
 
 /// How the facet rays are traced (the answers are the same; see [`MeshBvh::facet_visibility`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -57,8 +57,13 @@ impl MeshBvh {
     ///   occlude.
     ///
     /// Camera inside the mesh, points behind the camera: the rule applies unchanged (visibility
-    /// is geometric, not limited to the image frustum). Rays run in BVH order (spatially
-    /// coherent) and in parallel (rayon) over chunks of facets.
+    /// is geometric, not limited to the image frustum).
+    ///
+    /// **Traversal.** Rays run as packets of 16 with neighbouring directions (facets sorted by
+    /// the Morton code of their ray direction at the last build), in parallel (rayon) over
+    /// chunks of 1024 facets. The answer does not depend on the traversal: each (ray,
+    /// triangle) decision is the same f32 test, and box tests are conservative, so the result
+    /// equals the exhaustive scan [`crate::brute::exhaustive_facet_visibility_f32`] (tested).
     pub fn facet_visibility(&self, eps: f32, out: &mut [bool]) -> Result<()> {
         self.facet_visibility_with(eps, Traversal::Packet, true, out)
     }
@@ -189,10 +194,7 @@ impl MeshBvh {
                 let mut p = Packet::new();
                 for (i, &s) in ord.iter().enumerate() {
                     let c = self.tris[s as usize].c;
-                    for a in 0..3 {
-                        p.d[a][i] = c[a];
-                    }
-                    p.tmax[i] = if c != [0.0; 3] { f32::INFINITY } else { f32::NEG_INFINITY };
+                    p.set(i, c, if c != [0.0; 3] { f32::INFINITY } else { f32::NEG_INFINITY });
                 }
                 p
             })

@@ -82,7 +82,7 @@ fn packets_handle_axis_parallel_rays_and_degenerate_triangles() {
     // Rows of triangles symmetric about x = 0 and y = 0: many centroids with exactly zero x or
     // y, so ray directions have zero components (the slab test's reciprocal guard).
     let mut m = TriMesh::default();
-    let mut push = |m: &mut TriMesh, p: [[f32; 3]; 3]| {
+    let push = |m: &mut TriMesh, p: [[f32; 3]; 3]| {
         let b = m.vertices.len() as u32;
         m.vertices.extend_from_slice(&p);
         m.faces.push([b, b + 1, b + 2]);
