@@ -224,7 +224,7 @@ fn main() {
         let t_brute = t0.elapsed().as_secs_f64() * 1e3;
         bvh.facet_visibility(DEFAULT_EPS, &mut vis).unwrap();
         let diff = bf.iter().zip(&vis).filter(|(a, b)| a != b).count();
-        println!("brute force (f64, 1 thread): {t_brute:.1} ms, facet-set diff vs obvhs {diff}");
+        println!("brute force (f64, 1 thread): {t_brute:.1} ms, facet-set diff vs the BVH {diff}");
         let mut j = serde_json::json!({
             "threads": threads, "nf": nf, "build": t_build, "refit": t_refit, "occl": t_occ,
             "occl_serial": t_occ_serial, "occl_single": t_occ_single, "single_diff": single_diff,
