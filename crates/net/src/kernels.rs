@@ -223,23 +223,24 @@ pub(crate) fn conv_forward(g: &ConvGeom, x: &[f32], w: &[f32], col: &mut [f32], 
 /// 64 and 1.5-3x slower from 256 rows).
 pub(crate) const STREAMING_MAX_ROWS: usize = 64;
 
-/// Convolution backward. Adds the weight gradient into `dw` and (when given) the input gradient
-/// into `dx`. `col` and `dcol` are scratch of at least `out_rows * kkc` each.
+/// Convolution backward. Writes (`dw.1 == false`) or adds (`true`) the weight gradient into
+/// `dw.0` and adds the input gradient (when given) into `dx`. `col` and `dcol` are scratch of at
+/// least `out_rows * kkc` each.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv_backward(
     g: &ConvGeom,
     x: &[f32],
     w: &[f32],
     dy: &[f32],
-    dw: &mut [f32],
+    dw: (&mut [f32], bool),
     dx: Option<&mut [f32]>,
     col: &mut [f32],
     dcol: &mut [f32],
 ) {
     im2col(g, x, col);
     let (r, kkc, co) = (g.out_rows(), g.kkc(), g.co);
-    // dW (co x kkc) += dY^T (co x r) * col (r x kkc)
-    gemm_f32(co, kkc, r, dw, (kkc, 1), true, dy, (1, co), col, (kkc, 1));
+    // dW (co x kkc) [+]= dY^T (co x r) * col (r x kkc)
+    gemm_f32(co, kkc, r, dw.0, (kkc, 1), dw.1, dy, (1, co), col, (kkc, 1));
     if let Some(dx) = dx {
         // dcol (r x kkc) = dY (r x co) * W (co x kkc)
         gemm_f32(r, kkc, co, dcol, (kkc, 1), false, dy, (co, 1), w, (kkc, 1));
@@ -286,7 +287,8 @@ pub(crate) static DENSE_STREAMING_MAX_BATCH: std::sync::atomic::AtomicUsize =
     std::sync::atomic::AtomicUsize::new(STREAMING_MAX_ROWS);
 
 /// Dense layer backward. `y` is the layer output (after the activation, used for its sign) and
-/// `dy` its gradient; adds into `dw` (o x i) and `db`, and into `dx` (b x i) when given.
+/// `dy` its gradient; writes (`dw.1 == false`) or adds (`true`) the weight gradient into `dw.0`
+/// (o x i), adds into `db`, and into `dx` (b x i) when given.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn dense_backward(
     b: usize,
@@ -297,7 +299,7 @@ pub(crate) fn dense_backward(
     y: &[f32],
     slope: Option<f32>,
     dy: &[f32],
-    dw: &mut [f32],
+    dw: (&mut [f32], bool),
     db: &mut [f32],
     dx: Option<&mut [f32]>,
 ) {
@@ -315,8 +317,8 @@ pub(crate) fn dense_backward(
             *d += *v;
         }
     }
-    // dW (o x i) += dZ^T (o x b) * x (b x i)
-    gemm_f32(o, i, b, dw, (i, 1), true, &dz, (1, o), x, (i, 1));
+    // dW (o x i) [+]= dZ^T (o x b) * x (b x i)
+    gemm_f32(o, i, b, dw.0, (i, 1), dw.1, &dz, (1, o), x, (i, 1));
     if let Some(dx) = dx {
         // dx (b x i) += dZ (b x o) * W (o x i)
         gemm_f32(b, i, o, dx, (i, 1), true, &dz, (o, 1), w, (i, 1));
@@ -685,5 +687,77 @@ mod timing {
         println!("   gemm_nt {nt:.2} ms, reading the weights (sum) {rd:.2} ms");
         total += ms;
         println!("total {total:.2} ms");
+    }
+
+    /// Times of the non-GEMM work of a `paper` training step at batch 8 (im2col, col2im,
+    /// BatchNorm forward and backward, Adam over all parameters):
+    /// `cargo test --release -p mocap-net --lib train_part_timings -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "timing printout, not a check"]
+    fn train_part_timings() {
+        let batch = 8;
+        let (mut h, mut ci) = (128usize, 3usize);
+        let (mut t_im, mut t_col2im, mut t_bnf, mut t_bnb, mut t_gemm) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for co in [64usize, 128, 256, 512, 1024] {
+            for (k, s) in [(5usize, 2usize), (3, 1)] {
+                let g = ConvGeom { batch, h, w: h, ci, co, k, s };
+                let x: Vec<f32> = (0..g.in_len()).map(|i| (i % 7) as f32 * 0.1).collect();
+                let w: Vec<f32> = (0..g.w_len()).map(|i| (i % 5) as f32 * 0.01).collect();
+                let dy: Vec<f32> = (0..g.out_len()).map(|i| (i % 3) as f32 * 0.1 - 0.1).collect();
+                let mut col = vec![0.0; g.out_rows() * g.kkc()];
+                let mut dcol = vec![0.0; g.out_rows() * g.kkc()];
+                let mut y = vec![0.0; g.out_len()];
+                let mut dx = vec![0.0; g.in_len()];
+                let mut dw = vec![0.0; g.w_len()];
+                let (r, kkc) = (g.out_rows(), g.kkc());
+                t_im += min_ms(&mut || im2col(&g, &x, &mut col));
+                t_col2im += min_ms(&mut || col2im_add(&g, &dcol, &mut dx));
+                let fw = min_ms(&mut || {
+                    gemm_f32(r, co, kkc, &mut y, (co, 1), false, &col, (kkc, 1), &w, (1, kkc))
+                });
+                let bw = min_ms(&mut || {
+                    gemm_f32(co, kkc, r, &mut dw, (kkc, 1), false, &dy, (1, co), &col, (kkc, 1))
+                });
+                let bx = min_ms(&mut || {
+                    gemm_f32(r, kkc, co, &mut dcol, (kkc, 1), false, &dy, (co, 1), &w, (kkc, 1))
+                });
+                println!("{h}x{h}x{ci} -> {co} k{k}: gemm fwd {fw:.2} dW {bw:.2} dcol {bx:.2} ms");
+                t_gemm += fw + bw + bx;
+                let (mean, inv) = (vec![0.1; co], vec![1.1; co]);
+                let (gam, bet) = (vec![1.0; co], vec![0.0; co]);
+                let (mut dg, mut db) = (vec![0.0; co], vec![0.0; co]);
+                t_bnf += min_ms(&mut || {
+                    std::hint::black_box(batch_stats(r, co, &y, 1e-5));
+                });
+                let mut yy = vec![0.0; g.out_len()];
+                t_bnf += min_ms(&mut || {
+                    bn_lrelu_forward(r, co, &y, &mean, &inv, &gam, &bet, 0.05, &mut yy)
+                });
+                let mut gx = vec![0.0; g.out_len()];
+                t_bnb += min_ms(&mut || {
+                    bn_lrelu_backward(
+                        r, co, &y, &mean, &inv, &gam, &bet, 0.05, true, &dy, &mut dg, &mut db,
+                        &mut gx,
+                    )
+                });
+                h = g.ho();
+                ci = co;
+            }
+        }
+        println!(
+            "im2col {t_im:.1} ms, col2im {t_col2im:.1} ms, bn fwd (stats + apply) {t_bnf:.1} ms, \
+             bn bwd {t_bnb:.1} ms, conv gemm total {t_gemm:.1} ms"
+        );
+        let n = 47_906_325;
+        let mut p = vec![0.1f32; n];
+        let g = vec![0.01f32; n];
+        let (mut m, mut v) = (vec![0.0f32; n], vec![0.0f32; n]);
+        let adam = min_ms(&mut || {
+            adam_update(&mut p, &g, &mut m, &mut v, 1e-4, (0.9, 0.999), 1e-8, 0.0, 3)
+        });
+        let mut q = vec![0.0f32; n];
+        let cp = min_ms(&mut || q.copy_from_slice(&p));
+        let zero = min_ms(&mut || q.fill(0.0));
+        println!("adam {adam:.1} ms, copy of all parameters {cp:.1} ms, zeroing {zero:.1} ms");
     }
 }

@@ -50,13 +50,13 @@ pub(crate) struct ConvBn<const CO: usize, const K: usize, const S: usize> {
 }
 
 impl<const CO: usize, const K: usize, const S: usize> ConvBn<CO, K, S> {
-    fn new(dev: &Cpu, ci: usize, rng: &mut StdRng) -> Result<Self, dfdx::tensor::CpuError> {
+    fn new(ci: usize, rng: &mut StdRng) -> Result<Self, dfdx::tensor::CpuError> {
         let fan_in = ci * K * K;
         let w = uniform(rng, CO * fan_in, 1.0 / (fan_in as f32).sqrt());
         Ok(Self {
-            w: Param::new(dev, (Const, Const, Const, ci), w)?,
-            gamma: Param::new(dev, (Const,), vec![1.0; CO])?,
-            beta: Param::new(dev, (Const,), vec![0.0; CO])?,
+            w: Param::new((Const, Const, Const, ci), w)?,
+            gamma: Param::new((Const,), vec![1.0; CO])?,
+            beta: Param::new((Const,), vec![0.0; CO])?,
             running_mean: vec![0.0; CO],
             running_var: vec![1.0; CO],
         })
@@ -190,7 +190,6 @@ pub(crate) struct Dense<SW: Shape, SB: Shape> {
 
 impl<SW: Shape, SB: Shape> Dense<SW, SB> {
     fn new(
-        dev: &Cpu,
         sw: SW,
         sb: SB,
         i: usize,
@@ -199,8 +198,8 @@ impl<SW: Shape, SB: Shape> Dense<SW, SB> {
     ) -> Result<Self, dfdx::tensor::CpuError> {
         let bound = 1.0 / (i as f32).sqrt();
         Ok(Self {
-            w: Param::new(dev, sw, uniform(rng, o * i, bound))?,
-            b: Param::new(dev, sb, uniform(rng, o, bound))?,
+            w: Param::new(sw, uniform(rng, o * i, bound))?,
+            b: Param::new(sb, uniform(rng, o, bound))?,
         })
     }
     fn fwd<T: Tape<f32, Cpu>>(
@@ -290,7 +289,7 @@ impl<
         const F: usize,
     > Cnn<C1, C2, C3, C4, C5, F>
 {
-    fn new(dev: &Cpu, cfg: &NetConfig) -> Result<Self, dfdx::tensor::CpuError> {
+    fn new(cfg: &NetConfig) -> Result<Self, dfdx::tensor::CpuError> {
         let mut rng = StdRng::seed_from_u64(cfg.seed);
         let r = &mut rng;
         let cin = cfg.input.channels();
@@ -299,15 +298,15 @@ impl<
         let nout = head::raw_len(&cfg.output);
         Ok(Self {
             blocks: (
-                (ConvBn::new(dev, cin, r)?, ConvBn::new(dev, C1, r)?),
-                (ConvBn::new(dev, C1, r)?, ConvBn::new(dev, C2, r)?),
-                (ConvBn::new(dev, C2, r)?, ConvBn::new(dev, C3, r)?),
-                (ConvBn::new(dev, C3, r)?, ConvBn::new(dev, C4, r)?),
-                (ConvBn::new(dev, C4, r)?, ConvBn::new(dev, C5, r)?),
+                (ConvBn::new(cin, r)?, ConvBn::new(C1, r)?),
+                (ConvBn::new(C1, r)?, ConvBn::new(C2, r)?),
+                (ConvBn::new(C2, r)?, ConvBn::new(C3, r)?),
+                (ConvBn::new(C3, r)?, ConvBn::new(C4, r)?),
+                (ConvBn::new(C4, r)?, ConvBn::new(C5, r)?),
             ),
-            fc1: Dense::new(dev, (Const, flat), (Const,), flat, F, r)?,
-            fc2: Dense::new(dev, (Const, F), (Const,), F, F, r)?,
-            out: Dense::new(dev, (nout, F), (nout,), F, nout, r)?,
+            fc1: Dense::new((Const, flat), (Const,), flat, F, r)?,
+            fc2: Dense::new((Const, F), (Const,), F, F, r)?,
+            out: Dense::new((nout, F), (nout,), F, nout, r)?,
         })
     }
 
@@ -360,11 +359,11 @@ impl<
     }
 }
 
-fn build_backbone(dev: &Cpu, cfg: &NetConfig) -> Result<Box<dyn Backbone>, dfdx::tensor::CpuError> {
+fn build_backbone(cfg: &NetConfig) -> Result<Box<dyn Backbone>, dfdx::tensor::CpuError> {
     Ok(match cfg.preset {
-        Preset::Paper => Box::new(Cnn::<64, 128, 256, 512, 1024, 1024>::new(dev, cfg)?),
-        Preset::Light => Box::new(Cnn::<16, 32, 64, 128, 256, 1024>::new(dev, cfg)?),
-        Preset::Tiny => Box::new(Cnn::<2, 4, 8, 16, 32, 16>::new(dev, cfg)?),
+        Preset::Paper => Box::new(Cnn::<64, 128, 256, 512, 1024, 1024>::new(cfg)?),
+        Preset::Light => Box::new(Cnn::<16, 32, 64, 128, 256, 1024>::new(cfg)?),
+        Preset::Tiny => Box::new(Cnn::<2, 4, 8, 16, 32, 16>::new(cfg)?),
     })
 }
 
@@ -425,7 +424,7 @@ impl Regressor {
     pub fn new(config: NetConfig) -> Result<Self, NetError> {
         config.validate()?;
         let dev = Cpu::default();
-        let net = build_backbone(&dev, &config).map_err(|e| dfdx_err("build", e))?;
+        let net = build_backbone(&config).map_err(|e| dfdx_err("build", e))?;
         Ok(Self {
             cfg: config,
             net,
@@ -609,14 +608,13 @@ impl Regressor {
     }
 
     /// Back-propagates `d loss / d raw outputs` (`batch x num_raw_outputs`) through the tape of
-    /// `fwd` and returns every parameter gradient by name (no update).
-    pub(crate) fn raw_gradients(
-        &self,
-        fwd: TrainForward,
-        d_raw: Vec<f32>,
-    ) -> Result<dfdx::tensor::Gradients<f32, Cpu>, NetError> {
+    /// `fwd` into the parameters' gradient buffers (replacing earlier gradients; no update).
+    pub(crate) fn raw_gradients(&self, fwd: TrainForward, d_raw: Vec<f32>) -> Result<(), NetError> {
         if fwd.owner != self.id {
             return Err(NetError::ForeignForward);
+        }
+        for (_, p) in self.params() {
+            p.clear_grad();
         }
         let shape = *fwd.out.shape();
         if d_raw.len() != shape.0 * shape.1 {
@@ -628,7 +626,8 @@ impl Regressor {
             .map_err(|e| dfdx_err("upstream gradient", e))?;
         // Upstream gradient injection: d/d(out) of sum(out * g) with g constant is g.
         let loss = (fwd.out * g).try_sum::<Rank0, _>().map_err(|e| dfdx_err("inject", e))?;
-        loss.try_backward().map_err(|e| dfdx_err("backward", e))
+        loss.try_backward().map_err(|e| dfdx_err("backward", e))?;
+        Ok(())
     }
 
     /// Updates the weights with Adam from `d loss / d prediction` per sample (the external
@@ -677,11 +676,11 @@ impl Regressor {
         if let Some(i) = d_raw.iter().position(|v| !v.is_finite()) {
             return Err(NetError::NonFinite { what: format!("upstream gradient {i}") });
         }
-        let mut grads = self.raw_gradients(fwd, d_raw)?;
+        self.raw_gradients(fwd, d_raw)?;
         self.adam_step += 1;
         let t = self.adam_step;
-        for (name, p) in self.params_mut() {
-            p.adam(&mut grads, adam, t).map_err(|e| dfdx_err(&name, e))?;
+        for (_, p) in self.params_mut() {
+            p.adam(adam, t);
         }
         Ok(())
     }
@@ -817,13 +816,13 @@ mod tests {
         for (a, r) in fwd.raw().iter().zip(&raw_ref) {
             assert!((*a as f64 - r).abs() < 1e-4 * (1.0 + r.abs()), "{a} vs {r}");
         }
-        let mut grads = net.raw_gradients(fwd, g.clone()).unwrap();
+        net.raw_gradients(fwd, g.clone()).unwrap();
         let loss = |p: &HashMap<String, Vec<f64>>| -> f64 {
             reference_forward(&net, p, &x64, b).iter().zip(&g).map(|(o, gg)| o * *gg as f64).sum()
         };
         let mut checked = 0;
         for (name, p) in net.params() {
-            let analytic = p.grad(&mut grads).unwrap();
+            let analytic = p.grad();
             let len = analytic.len();
             let scale = analytic.iter().fold(0.0f32, |m, v| m.max(v.abs())) as f64;
             for _ in 0..6 {

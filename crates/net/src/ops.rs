@@ -1,8 +1,9 @@
 //! Ops on dfdx's gradient tape: conv2d (im2col + GEMM), fused BatchNorm + LeakyReLU, dense
 //! (+ LeakyReLU). Each op computes its forward with the kernels in `kernels.rs`, moves the input
 //! tape to the output (`split_tape` / `put_tape`) and registers a backward closure with
-//! `Tape::add_backward_op` that reads the output gradient and accumulates the input and
-//! parameter gradients through `Gradients::get_or_alloc_mut` on `ghost()`s.
+//! `Tape::add_backward_op` that reads the output gradient and accumulates the input gradient
+//! through `Gradients::get_or_alloc_mut` on `ghost()`s, and the parameter gradients into the
+//! parameters' own persistent buffers ([`GradBuf`]).
 //!
 //! dfdx 0.13 has no public borrow of a tensor's data, so each parameter keeps a shared snapshot
 //! of its values (`Param::value`) beside its dfdx tensor; both are written together by
@@ -12,7 +13,7 @@
 use std::sync::{Arc, Mutex};
 
 use dfdx::shapes::{HasShape, Shape};
-use dfdx::tensor::{Cpu, CpuError, Gradients, PutTape, SplitTape, Tape, Tensor, TensorFromVec};
+use dfdx::tensor::{Cpu, CpuError, PutTape, SplitTape, Tape, Tensor, TensorFromVec};
 
 use crate::kernels::{self, BnStats, ConvGeom};
 
@@ -61,14 +62,41 @@ impl Pool {
     }
 }
 
-/// One trainable parameter: its dfdx tensor (gradient identity on the tape), a shared snapshot of
-/// its values that the kernels read, and Adam moments.
+/// The gradient of one parameter, kept across steps (no allocation or zeroing per step).
+/// `valid == false` means "no gradient since the last reset": the first backward writer
+/// overwrites the buffer instead of accumulating into it.
+#[derive(Debug)]
+pub(crate) struct GradBuf {
+    /// Values (the parameter's length).
+    pub data: Vec<f32>,
+    /// Whether `data` holds a gradient of the current backward pass.
+    pub valid: bool,
+}
+
+impl GradBuf {
+    /// The buffer ready to accumulate into: zeroed first when it holds no current gradient.
+    /// For small parameters; large ones pass `valid` to their GEMM as the accumulate flag.
+    pub fn zeroed_if_stale(&mut self) -> &mut [f32] {
+        if !self.valid {
+            self.data.fill(0.0);
+            self.valid = true;
+        }
+        &mut self.data
+    }
+}
+
+/// One trainable parameter: its shape (compile-time where the preset fixes it), a shared
+/// snapshot of its values that the kernels and backward closures read, its gradient buffer and
+/// Adam moments. Parameter gradients bypass dfdx's `Gradients` (which would allocate and zero
+/// 190 MB per `paper` step); activations' gradients go through the tape as usual.
 #[derive(Debug)]
 pub(crate) struct Param<S: Shape> {
-    /// The dfdx tensor (compile-time shape where the preset fixes it).
-    pub tensor: Tensor<S, f32, Cpu>,
-    /// Same values, shared with backward closures.
+    /// Shape.
+    pub shape: S,
+    /// Values, shared with backward closures.
     pub value: Arc<Vec<f32>>,
+    /// Gradient, written by backward closures.
+    pub grad: Arc<Mutex<GradBuf>>,
     /// Adam first moment.
     pub m: Vec<f32>,
     /// Adam second moment.
@@ -76,66 +104,80 @@ pub(crate) struct Param<S: Shape> {
 }
 
 impl<S: Shape> Param<S> {
-    /// A parameter of shape `shape` with values `data` (length checked by the caller).
-    pub fn new(dev: &Cpu, shape: S, data: Vec<f32>) -> Result<Self, CpuError> {
+    /// A parameter of shape `shape` with values `data`.
+    pub fn new(shape: S, data: Vec<f32>) -> Result<Self, CpuError> {
         let n = data.len();
-        let tensor = dev.try_tensor_from_vec(data.clone(), shape)?;
-        Ok(Self { tensor, value: Arc::new(data), m: vec![0.0; n], v: vec![0.0; n] })
+        if shape.num_elements() != n {
+            return Err(CpuError::WrongNumElements);
+        }
+        Ok(Self {
+            shape,
+            value: Arc::new(data),
+            grad: Arc::new(Mutex::new(GradBuf { data: vec![0.0; n], valid: false })),
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+        })
     }
+}
+
+/// Locks a gradient buffer (a poisoned lock only means a panicking writer; the data is plain).
+pub(crate) fn lock(g: &Mutex<GradBuf>) -> std::sync::MutexGuard<'_, GradBuf> {
+    g.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Object-safe access to a parameter, for the optimiser and checkpoints.
 pub(crate) trait ParamDyn {
-    /// Dimensions of the dfdx tensor.
+    /// Dimensions.
     fn dims(&self) -> Vec<usize>;
     /// Current values.
     fn values(&self) -> &[f32];
-    /// Overwrites the values (snapshot and dfdx tensor); `src` has the parameter's length.
+    /// Overwrites the values; `src` has the parameter's length.
     fn set(&mut self, src: &[f32]);
     /// Resets the Adam moments.
     fn reset_moments(&mut self);
-    /// A copy of the gradient recorded in `grads` (zeros when none); used by the gradient
+    /// Marks the gradient as stale (before a backward pass).
+    fn clear_grad(&self);
+    /// A copy of the current gradient (zeros when none was recorded); used by the gradient
     /// checks.
     #[cfg_attr(not(test), allow(dead_code))]
-    fn grad(&self, grads: &mut Gradients<f32, Cpu>) -> Result<Vec<f32>, CpuError>;
-    /// One Adam step with the gradient recorded in `grads` (none recorded: no change).
-    fn adam(
-        &mut self,
-        grads: &mut Gradients<f32, Cpu>,
-        cfg: &crate::AdamConfig,
-        t: u64,
-    ) -> Result<(), CpuError>;
+    fn grad(&self) -> Vec<f32>;
+    /// One Adam step with the current gradient (zeros when none was recorded), which it
+    /// consumes (marks stale).
+    fn adam(&mut self, cfg: &crate::AdamConfig, t: u64);
 }
 
 impl<S: Shape> ParamDyn for Param<S> {
     fn dims(&self) -> Vec<usize> {
-        self.tensor.shape().concrete().into_iter().collect()
+        self.shape.concrete().into_iter().collect()
     }
     fn values(&self) -> &[f32] {
         &self.value
     }
     fn set(&mut self, src: &[f32]) {
         Arc::make_mut(&mut self.value).copy_from_slice(src);
-        self.tensor.copy_from(src);
     }
     fn reset_moments(&mut self) {
         self.m.fill(0.0);
         self.v.fill(0.0);
     }
-    fn grad(&self, grads: &mut Gradients<f32, Cpu>) -> Result<Vec<f32>, CpuError> {
-        Ok(grads.get_or_alloc_mut(&self.tensor)?.to_vec())
+    fn clear_grad(&self) {
+        lock(&self.grad).valid = false;
     }
-    fn adam(
-        &mut self,
-        grads: &mut Gradients<f32, Cpu>,
-        cfg: &crate::AdamConfig,
-        t: u64,
-    ) -> Result<(), CpuError> {
-        let g = grads.get_or_alloc_mut(&self.tensor)?;
+    fn grad(&self) -> Vec<f32> {
+        let g = lock(&self.grad);
+        if g.valid {
+            g.data.clone()
+        } else {
+            vec![0.0; g.data.len()]
+        }
+    }
+    fn adam(&mut self, cfg: &crate::AdamConfig, t: u64) {
+        let mut g = lock(&self.grad);
+        let g = &mut *g;
         let value = Arc::make_mut(&mut self.value);
         kernels::adam_update(
             value,
-            g,
+            g.zeroed_if_stale(),
             &mut self.m,
             &mut self.v,
             cfg.lr,
@@ -144,8 +186,7 @@ impl<S: Shape> ParamDyn for Param<S> {
             cfg.weight_decay,
             t,
         );
-        self.tensor.copy_from(value);
-        Ok(())
+        g.valid = false;
     }
 }
 
@@ -194,12 +235,13 @@ pub(crate) fn conv2d<T: Tape<f32, Cpu>, S: Shape>(
     pool.give(col);
     let out = x.device().try_tensor_from_vec(y, (b, g.ho(), g.wo(), co))?;
     if T::OWNS_TAPE {
-        let (x_g, w_g, out_g) = (x.ghost(), w.tensor.ghost(), out.ghost());
-        let wv = w.value.clone();
+        let (x_g, out_g) = (x.ghost(), out.ghost());
+        let (wv, w_grad) = (w.value.clone(), w.grad.clone());
         let pool = pool.clone();
         tape.add_backward_op(move |grads| {
             let gy = take_grad!(grads, out_g);
-            let mut gw = take_grad!(grads, w_g);
+            let mut gw = lock(&w_grad);
+            let gw = &mut *gw;
             let mut col = pool.take(g.out_rows() * g.kkc());
             let mut dcol = if input_grad { pool.take(g.out_rows() * g.kkc()) } else { Vec::new() };
             let gx = if input_grad { Some(grads.get_or_alloc_mut(&x_g)?) } else { None };
@@ -208,12 +250,12 @@ pub(crate) fn conv2d<T: Tape<f32, Cpu>, S: Shape>(
                 &xv,
                 &wv,
                 &gy,
-                &mut gw,
+                (&mut gw.data, gw.valid),
                 gx.map(|v| &mut v[..]),
                 &mut col,
                 &mut dcol,
             );
-            restore_grad!(grads, w_g, gw);
+            gw.valid = true;
             restore_grad!(grads, out_g, gy);
             pool.give(col);
             pool.give(dcol);
@@ -274,15 +316,14 @@ pub(crate) fn bn_lrelu<T: Tape<f32, Cpu>, S: Shape>(
     );
     let out = x.device().try_tensor_from_vec(y, shape)?;
     if T::OWNS_TAPE {
-        let (x_g, g_g, b_g, out_g) =
-            (x.ghost(), gamma.tensor.ghost(), beta.tensor.ghost(), out.ghost());
+        let (x_g, out_g) = (x.ghost(), out.ghost());
         let (gv, bv) = (gamma.value.clone(), beta.value.clone());
+        let (g_grad, b_grad) = (gamma.grad.clone(), beta.grad.clone());
         let (mean, inv_std) = (stats.mean.clone(), stats.inv_std.clone());
         let pool = pool.clone();
         tape.add_backward_op(move |grads| {
             let gy = take_grad!(grads, out_g);
-            let mut dgamma = take_grad!(grads, g_g);
-            let mut dbeta = take_grad!(grads, b_g);
+            let (mut dgamma, mut dbeta) = (lock(&g_grad), lock(&b_grad));
             let gx = grads.get_or_alloc_mut(&x_g)?;
             kernels::bn_lrelu_backward(
                 rows,
@@ -295,12 +336,10 @@ pub(crate) fn bn_lrelu<T: Tape<f32, Cpu>, S: Shape>(
                 slope,
                 batch,
                 &gy,
-                &mut dgamma,
-                &mut dbeta,
+                dgamma.zeroed_if_stale(),
+                dbeta.zeroed_if_stale(),
                 gx,
             );
-            restore_grad!(grads, g_g, dgamma);
-            restore_grad!(grads, b_g, dbeta);
             restore_grad!(grads, out_g, gy);
             pool.give(xv);
             Ok(())
@@ -333,14 +372,14 @@ pub(crate) fn dense<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
     let keep_y = if T::OWNS_TAPE && slope.is_some() { y.clone() } else { Vec::new() };
     let out = x.device().try_tensor_from_vec(y, (b, o))?;
     if T::OWNS_TAPE {
-        let (x_g, w_g, b_g, out_g) =
-            (x.ghost(), w.tensor.ghost(), bias.tensor.ghost(), out.ghost());
+        let (x_g, out_g) = (x.ghost(), out.ghost());
         let wv = w.value.clone();
+        let (w_grad, b_grad) = (w.grad.clone(), bias.grad.clone());
         let pool = pool.clone();
         tape.add_backward_op(move |grads| {
             let gy = take_grad!(grads, out_g);
-            let mut dw = take_grad!(grads, w_g);
-            let mut db = take_grad!(grads, b_g);
+            let (mut dw, mut db) = (lock(&w_grad), lock(&b_grad));
+            let dw = &mut *dw;
             let gx = if input_grad { Some(grads.get_or_alloc_mut(&x_g)?) } else { None };
             kernels::dense_backward(
                 b,
@@ -351,12 +390,11 @@ pub(crate) fn dense<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
                 &keep_y,
                 slope,
                 &gy,
-                &mut dw,
-                &mut db,
+                (&mut dw.data, dw.valid),
+                db.zeroed_if_stale(),
                 gx.map(|v| &mut v[..]),
             );
-            restore_grad!(grads, w_g, dw);
-            restore_grad!(grads, b_g, db);
+            dw.valid = true;
             restore_grad!(grads, out_g, gy);
             pool.give(xv);
             Ok(())
@@ -417,7 +455,7 @@ mod tests {
         let xv = rand_vec(&mut rng, g.in_len());
         let wv = rand_vec(&mut rng, g.w_len());
         let gy = rand_vec(&mut rng, g.out_len());
-        let w = Param::new(&dev, (g.co, g.k, g.k, g.ci), wv.clone()).unwrap();
+        let w = Param::new((g.co, g.k, g.k, g.ci), wv.clone()).unwrap();
         let x_id = dev.tensor_from_vec(xv.clone(), (g.batch, g.h, g.w, g.ci));
         let x: Act4<OwnedTape<f32, Cpu>> = x_id.clone().put_tape(OwnedTape::default());
         let y = conv2d(x, &w, g.co, g.k, g.s, &pool, true).unwrap();
@@ -430,7 +468,7 @@ mod tests {
         let gyt = dev.tensor_from_vec(gy.clone(), *y.shape());
         let mut grads = (y * gyt).sum::<dfdx::shapes::Rank0, _>().backward();
         let gx = grads.get_or_alloc_mut(&x_id).unwrap().to_vec();
-        let gw = w.grad(&mut grads).unwrap();
+        let gw = w.grad();
         let (x64, w64) = (f64v(&xv), f64v(&wv));
         let lx = |xp: &[f64]| dotf(&reference::conv(&g, xp, &w64), &gy);
         let lw = |wp: &[f64]| dotf(&reference::conv(&g, &x64, wp), &gy);
@@ -473,8 +511,8 @@ mod tests {
         let gy = rand_vec(&mut rng, rows * c);
         let eps = 1e-5f32;
         let slope = 0.05f32;
-        let gamma = Param::new(&dev, (c,), gv.clone()).unwrap();
-        let beta = Param::new(&dev, (c,), bv.clone()).unwrap();
+        let gamma = Param::new((c,), gv.clone()).unwrap();
+        let beta = Param::new((c,), bv.clone()).unwrap();
         let inv: Vec<f32> = rv.iter().map(|v| 1.0 / (v + eps).sqrt()).collect();
         let mode = if batch { BnUse::Batch(eps) } else { BnUse::Fixed(&rm, &inv) };
         let x_id = dev.tensor_from_vec(xv.clone(), (b, h, w, c));
@@ -491,8 +529,8 @@ mod tests {
         let gyt = dev.tensor_from_vec(gy.clone(), *y.shape());
         let mut grads = (y * gyt).sum::<dfdx::shapes::Rank0, _>().backward();
         let gx = grads.get_or_alloc_mut(&x_id).unwrap().to_vec();
-        let gg = gamma.grad(&mut grads).unwrap();
-        let gb = beta.grad(&mut grads).unwrap();
+        let gg = gamma.grad();
+        let gb = beta.grad();
         let all_x: Vec<usize> = (0..rows * c).collect();
         let all_c: Vec<usize> = (0..c).collect();
         let nx = fd(&|p| dotf(&reff(p, &g64, &b64), &gy), &x64, &all_x, 1e-6);
@@ -524,8 +562,8 @@ mod tests {
             let wv = rand_vec(&mut rng, o * i);
             let bv = rand_vec(&mut rng, o);
             let gy = rand_vec(&mut rng, b * o);
-            let w = Param::new(&dev, (o, i), wv.clone()).unwrap();
-            let bias = Param::new(&dev, (o,), bv.clone()).unwrap();
+            let w = Param::new((o, i), wv.clone()).unwrap();
+            let bias = Param::new((o,), bv.clone()).unwrap();
             let x_id = dev.tensor_from_vec(xv.clone(), (b, i));
             let x: Act2<OwnedTape<f32, Cpu>> = x_id.clone().put_tape(OwnedTape::default());
             let y = dense(x, &w, &bias, slope, &pool, true).unwrap();
@@ -541,8 +579,8 @@ mod tests {
             let gyt = dev.tensor_from_vec(gy.clone(), (b, o));
             let mut grads = (y * gyt).sum::<dfdx::shapes::Rank0, _>().backward();
             let gx = grads.get_or_alloc_mut(&x_id).unwrap().to_vec();
-            let gw = w.grad(&mut grads).unwrap();
-            let gb = bias.grad(&mut grads).unwrap();
+            let gw = w.grad();
+            let gb = bias.grad();
             let ix: Vec<usize> = (0..b * i).collect();
             let iw = sample_idx(&mut rng, o * i, 80);
             let ib: Vec<usize> = (0..o).collect();
@@ -560,14 +598,13 @@ mod tests {
     }
 
     #[test]
-    fn param_set_updates_snapshot_and_tensor() {
-        let dev = Cpu::default();
-        let mut p = Param::new(&dev, (3,), vec![1.0, 2.0, 3.0]).unwrap();
+    fn param_set_updates_the_snapshot_only_for_new_readers() {
+        let mut p = Param::new((3,), vec![1.0, 2.0, 3.0]).unwrap();
         let shared = p.value.clone(); // a backward closure still holding the old snapshot
         p.set(&[4.0, 5.0, 6.0]);
         assert_eq!(p.values(), &[4.0, 5.0, 6.0]);
-        assert_eq!(p.tensor.as_vec(), vec![4.0, 5.0, 6.0]);
         assert_eq!(*shared, vec![1.0, 2.0, 3.0]);
+        assert!(Param::new((4,), vec![1.0; 3]).is_err(), "length must match the shape");
     }
 
     /// Timings of the ops on the shapes of `examples/dfdx_facts.rs` (dfdx's own modules):
@@ -590,8 +627,8 @@ mod tests {
             t.sort_by(|a, b| a.total_cmp(b));
             t[2]
         };
-        let w = Param::new(&dev, (1024, 16384), rand_vec(&mut rng, 1024 * 16384)).unwrap();
-        let b = Param::new(&dev, (1024,), rand_vec(&mut rng, 1024)).unwrap();
+        let w = Param::new((1024, 16384), rand_vec(&mut rng, 1024 * 16384)).unwrap();
+        let b = Param::new((1024,), rand_vec(&mut rng, 1024)).unwrap();
         let x = rand_vec(&mut rng, 16384);
         use std::sync::atomic::Ordering::Relaxed;
         let streaming = crate::kernels::STREAMING_MAX_ROWS;
@@ -604,8 +641,8 @@ mod tests {
             println!("mocap-net dense 16384 -> 1024, batch 1, {order}: {ms:.2} ms");
         }
         crate::kernels::DENSE_STREAMING_MAX_BATCH.store(streaming, Relaxed);
-        let gamma = Param::new(&dev, (64,), vec![1.0; 64]).unwrap();
-        let beta = Param::new(&dev, (64,), vec![0.0; 64]).unwrap();
+        let gamma = Param::new((64,), vec![1.0; 64]).unwrap();
+        let beta = Param::new((64,), vec![0.0; 64]).unwrap();
         let xv = rand_vec(&mut rng, 8 * 64 * 64 * 64);
         let ms = median(&mut || {
             let xt: Act4<OwnedTape<f32, Cpu>> =
