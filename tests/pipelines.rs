@@ -276,3 +276,84 @@ fn surreal_clips_run_through_the_self_supervised_losses() {
     assert_eq!(loss_ids(&s), ["kpt", "motion", "seg"]);
     assert!(s.losses.iter().all(|(_, v)| v.is_finite() && *v > 0.0), "{:?}", s.losses);
 }
+
+/// The true focal length of the test pipelines' sequence and the mean depth of its pelvis in
+/// the true camera (the generator with the same preset, seed and sizes as their source).
+fn true_camera() -> (f32, f64) {
+    use mocap::data::generate::{Generator, GeneratorConfig, Preset};
+    let mut cfg = GeneratorConfig::preset(Preset::SurrealTest).without_noise();
+    cfg.num_frames = 4;
+    cfg.crop_size = 32;
+    let g = Generator::new(mocap::smpl::BodyModel::builtin(), cfg).unwrap();
+    let s = g.sequence(5, 0).unwrap();
+    let c = &s.truth.camera;
+    let depth =
+        s.truth.frames.iter().map(|f| f64::from(c.to_camera(f.joints3d[0])[2])).sum::<f64>()
+            / s.truth.frames.len() as f64;
+    (c.focal, depth)
+}
+
+fn params_json(run: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(run.join("params").join("params.json")).unwrap())
+        .unwrap()
+}
+
+#[test]
+fn a_known_focal_camera_reads_the_focal_output_as_depth_end_to_end() {
+    let dir = temp_dir("known-focal");
+    let (focal, true_depth) = true_camera();
+    let known = |text: String| text.replace("FixedDepth(5.0)", &format!("KnownFocal({focal})"));
+    // The ground truth under the camera's true focal length: its focal output becomes a depth
+    // (near the true one), and the keypoints still fit to a pixel or so, as under the fixed
+    // depth (a wrong depth mapping would put them tens of pixels off).
+    let fixed = run(&pipeline(TRUTH, KPT, "Evaluate"), &dir, "fixed");
+    let truth = run(&known(pipeline(TRUTH, KPT, "Evaluate")), &dir, "truth");
+    let (lf, lk) = (fixed.losses[0].1, truth.losses[0].1);
+    assert!(
+        lk < 4.0 && lk < 2.0 * lf,
+        "keypoint loss of the truth: fixed depth {lf}, known focal {lk}"
+    );
+    // params.json: the known focal length, and the depth of the body origin near the true
+    // depth of the pelvis (the pelvis sits a few centimetres from the origin).
+    let json = params_json(&dir.join("truth"));
+    for f in json.as_object().unwrap().values().next().unwrap().as_array().unwrap() {
+        let (fl, d) = (f["focal_length"].as_f64().unwrap(), f["depth"].as_f64().unwrap());
+        assert!((fl - f64::from(focal)).abs() < 1e-3 * fl, "focal {fl} vs {focal}");
+        assert!((d - true_depth).abs() < 0.25, "depth {d} vs the pelvis at {true_depth}");
+    }
+    // A wrong focal length gives a wrong depth (the projection barely tells them apart).
+    run(
+        &pipeline(TRUTH, KPT, "Evaluate")
+            .replace("FixedDepth(5.0)", &format!("KnownFocal({})", 1.5 * focal)),
+        &dir,
+        "wrong",
+    );
+    let json = params_json(&dir.join("wrong"));
+    let d = json.as_object().unwrap().values().next().unwrap()[0]["depth"].as_f64().unwrap();
+    assert!((d - 1.5 * true_depth).abs() < 0.4, "depth {d} with 1.5 x the focal length");
+    // Direct optimisation through the known-focal camera lowers the loss, and the written
+    // parameters carry the known focal length.
+    let free = r#""net": (kind: FreeParameters(init: GtRotation), inputs: { "gt": "data.gt" }),"#;
+    let s = run(
+        &known(pipeline(free, KPT, "Optimize(iterations: 60, learning_rate: 0.02)")),
+        &dir,
+        "opt",
+    );
+    let total = &s.curves[0].points;
+    let (first, last) = (total[0].1, total[total.len() - 1].1);
+    assert!(last < 0.2 * first, "loss {first} -> {last}");
+    assert!(s.metrics.unwrap().per_joint_mm.is_finite());
+    let npz = std::fs::read_dir(dir.join("opt").join("params"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "npz"))
+        .unwrap();
+    // The archive stores its arrays uncompressed: the 4 frames' focal lengths (f32, little
+    // endian) appear as one run of bytes.
+    let bytes = std::fs::read(npz).unwrap();
+    let run: Vec<u8> = (0..4).flat_map(|_| focal.to_le_bytes()).collect();
+    assert!(
+        bytes.windows(run.len()).any(|w| w == run.as_slice()),
+        "the .npz does not hold focal_length = {focal} for every frame"
+    );
+}

@@ -19,8 +19,10 @@ use mocap_losses::{
 };
 use mocap_net::{AdamConfig, BnMode, NetConfig, Regressor, TrainForward};
 use mocap_smpl::{BodyModel, ForwardInput, Pose, Workspace};
+use mocap_types::{FlowField, Mask};
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 /// Data on one edge, for a whole batch.
 #[derive(Debug, Clone)]
@@ -143,6 +145,9 @@ pub struct SinkState {
     pub params: Vec<(usize, usize, Params, mocap_types::Crop)>,
     /// Files written.
     pub written: Vec<PathBuf>,
+    /// The camera's known focal length (full-image pixels) under `KnownFocal`: the writers then
+    /// derive each frame's depth from the predicted focal output ([`CameraNode`]).
+    pub known_focal: Option<f32>,
 }
 
 impl SinkState {
@@ -392,6 +397,9 @@ impl Node for FreeParametersNode {
                     p.trans = t.trans;
                     p.focal = t.focal;
                 }
+                if self.init == FreeInit::GroundTruth {
+                    p = t.clone();
+                }
             }
             let flat = to_flat(&p);
             self.frames.insert(
@@ -536,45 +544,75 @@ impl Node for SmplNode {
 }
 
 /// The perspective camera: crop-frame parameters, full-image pixels out.
+///
+/// - `FixedDepth(D)`: the body origin at depth `D`, the network's focal output `f` is the focal
+///   length (crop pixels; the paper's model).
+/// - `KnownFocal(F)`: the focal length is `F` (full-image pixels, the camera's own) and the
+///   depth is free: the network's focal output `f` is read as a log-depth around the nominal
+///   depth [`NOMINAL_DEPTH`], `D = NOMINAL_DEPTH * F_crop / f` (`F_crop` = `F` in crop pixels),
+///   i.e. `ln D = ln (NOMINAL_DEPTH F_crop) - ln f`. With this choice the body origin projects
+///   where it does under `FixedDepth(NOMINAL_DEPTH)` with focal `f` (only the perspective of the
+///   body's own depth changes), so a network pretrained for the fixed depth carries over.
+/// - `WeakPerspective`: `u = f X / D + c` at the reference depth 5 m.
 pub struct CameraNode {
     projection: CamProjection,
     depth: f32,
+    known_focal: Option<f32>,
 }
+
+/// The depth the `KnownFocal` camera's log-depth is centred on (metres; the `FixedDepth` default).
+pub const NOMINAL_DEPTH: f32 = 5.0;
 
 impl CameraNode {
     /// A camera node from its settings.
     pub fn new(s: &CameraSettings) -> Result<Self> {
-        let (projection, depth) = match s.projection {
-            Projection::FixedDepth(d) => (CamProjection::FixedDepth, d),
-            Projection::WeakPerspective => (CamProjection::WeakPerspective, 5.0),
-            Projection::KnownFocal(_) => bail!(
-                "Camera: KnownFocal is not supported by the runner yet (the regressor predicts \
-                 a focal length, not a depth); use FixedDepth"
-            ),
+        let (projection, depth, known_focal) = match s.projection {
+            Projection::FixedDepth(d) => (CamProjection::FixedDepth, d, None),
+            Projection::WeakPerspective => (CamProjection::WeakPerspective, 5.0, None),
+            Projection::KnownFocal(f) => (CamProjection::FreeDepth, NOMINAL_DEPTH, Some(f)),
         };
-        Ok(Self { projection, depth })
+        Ok(Self { projection, depth, known_focal })
     }
 
-    /// The fixed depth.
+    /// The fixed (or, for `KnownFocal`, the nominal) depth.
     pub fn depth(&self) -> f32 {
         self.depth
+    }
+
+    /// The crop-pixel focal length and the depth of predicted parameters on a crop.
+    pub fn focal_and_depth(&self, p: &Params, crop: &mocap_types::Crop) -> (f32, f32) {
+        match self.known_focal {
+            None => (p.focal, self.depth),
+            Some(f) => {
+                let fc = f * crop.scale();
+                (fc, self.depth * fc / p.focal)
+            }
+        }
     }
 
     /// The full-image camera of a sample.
     pub fn camera(&self, p: &Params, s: &Sample) -> Camera {
         let c = 0.5 * (s.crop.size as f32 - 1.0);
+        let (focal, depth) = self.focal_and_depth(p, &s.crop);
         Camera {
-            params: CameraParams {
-                angles: p.angles,
-                tx: p.trans[0],
-                ty: p.trans[1],
-                depth: self.depth,
-                focal: p.focal,
-            },
+            params: CameraParams { angles: p.angles, tx: p.trans[0], ty: p.trans[1], depth, focal },
             principal_point: [c, c],
             projection: self.projection,
         }
         .in_full_image(&s.crop)
+    }
+
+    /// d loss / d (the parameters' focal output) from the camera's gradient.
+    fn focal_grad(&self, g: &mocap_camera::CameraGrad, p: &Params, s: &Sample) -> f32 {
+        match self.known_focal {
+            // focal_full = focal_crop / scale.
+            None => g.focal / s.crop.scale(),
+            // D = D0 F_crop / f: dD / df = -D / f.
+            Some(_) => {
+                let (_, depth) = self.focal_and_depth(p, &s.crop);
+                -g.depth * depth / p.focal
+            }
+        }
     }
 }
 
@@ -625,8 +663,7 @@ impl Node for CameraNode {
                 (0..3).for_each(|k| q.angles[k] += g.angles[k]);
                 q.trans[0] += g.tx;
                 q.trans[1] += g.ty;
-                // focal_full = focal_crop / scale.
-                q.focal += g.focal / s.crop.scale();
+                q.focal += self.focal_grad(&g, p, s);
             }
             any = true;
             out.push((port_in, Grad::Points3(g3)));
@@ -782,27 +819,79 @@ impl Node for SegmentationLossNode {
         _inputs: &Inputs<'_>,
         _grads: &HashMap<&'static str, Grad>,
     ) -> Result<Vec<(&'static str, Grad)>> {
-        Ok(vec![("vertices2d", Grad::Points2(std::mem::take(&mut self.grad)))])
+        Ok(vec![("vertices2d", Grad::Points2(self.grad.clone()))])
     }
 }
 
 /// L1 loss between projected motion of visible vertices and optical flow.
+///
+/// With a `mask` input, the flow of frame t is restricted to its mask's foreground (background
+/// pixels count as unknown flow), so a vertex whose bilinear flow sample touches the background
+/// is left out: at the silhouette the sample mixes the person's motion with the background's.
 pub struct MotionLossNode {
     weight: f32,
+    flow_gradient: bool,
     grad: Vec<[f32; 2]>,
+    masked: HashMap<(usize, usize), Arc<FlowField>>,
 }
 
 impl MotionLossNode {
     /// From settings.
     pub fn new(s: &MotionLossSettings) -> Self {
-        Self { weight: s.weight, grad: Vec::new() }
+        Self {
+            weight: s.weight,
+            flow_gradient: s.flow_gradient,
+            grad: Vec::new(),
+            masked: HashMap::new(),
+        }
+    }
+
+    /// The flow of a sample, restricted to its mask's foreground when `use_mask`.
+    fn flow_of(&mut self, s: &Sample, use_mask: bool) -> Result<Option<Arc<FlowField>>> {
+        let Some(flow) = &s.flow else { return Ok(None) };
+        let Some(mask) = s.mask.as_ref().filter(|_| use_mask) else {
+            return Ok(Some(flow.clone()));
+        };
+        if let Some(f) = self.masked.get(&(s.sequence, s.frame)) {
+            return Ok(Some(f.clone()));
+        }
+        let f = Arc::new(mask_flow(flow, mask).with_context(|| {
+            format!("frame {} of sequence {}: masking the flow", s.frame, s.sequence)
+        })?);
+        if self.masked.len() > 4096 {
+            self.masked.clear();
+        }
+        self.masked.insert((s.sequence, s.frame), f.clone());
+        Ok(Some(f))
     }
 }
 
+/// `flow` with every background pixel of `mask` marked unknown.
+pub fn mask_flow(flow: &FlowField, mask: &Mask) -> Result<FlowField> {
+    let (w, h) = (flow.width(), flow.height());
+    if (mask.width(), mask.height()) != (w, h) {
+        bail!("the mask is {}x{} but the flow {w}x{h}", mask.width(), mask.height());
+    }
+    let unknown = [2.0 * mocap_losses::UNKNOWN_FLOW; 2];
+    let data = flow
+        .as_slice()
+        .iter()
+        .enumerate()
+        .map(|(k, &v)| if mask.is_foreground(k % w, k / w) { v } else { unknown })
+        .collect();
+    Ok(FlowField::new(w, h, data)?)
+}
+
 impl Node for MotionLossNode {
+    fn begin_sequence(&mut self, _frames: &[Sample], _seed: u64) -> Result<()> {
+        self.masked.clear();
+        Ok(())
+    }
+
     fn forward(&mut self, step: &mut Step<'_>, inputs: &Inputs<'_>) -> Result<Outputs> {
         let (per, pts) = points2_in(inputs, "vertices2d")?;
         let vis = visible_in(inputs, "visible")?;
+        let use_mask = inputs.contains_key("mask");
         self.grad.clear();
         self.grad.resize(pts.len(), [0.0; 2]);
         let mut total = 0.0;
@@ -810,7 +899,7 @@ impl Node for MotionLossNode {
         let mut ga = vec![[0.0f32; 2]; per];
         let mut gb = vec![[0.0f32; 2]; per];
         for &(a, b) in step.pairs {
-            let Some(flow) = &step.samples[a].flow else { continue };
+            let Some(flow) = self.flow_of(&step.samples[a], use_mask)? else { continue };
             let ra = a * per..(a + 1) * per;
             let rb = b * per..(b + 1) * per;
             let sel = vis.map(|(pv, v)| &v[a * pv..(a + 1) * pv]);
@@ -818,10 +907,14 @@ impl Node for MotionLossNode {
                 &pts[ra.clone()],
                 &pts[rb.clone()],
                 sel,
-                flow,
+                &flow,
                 &mut ga,
                 &mut gb,
             )?;
+            if !self.flow_gradient {
+                // The flow sample as a constant target: d / d x(t) = -d / d x(t + 1).
+                ga.iter_mut().zip(&gb).for_each(|(a, b)| *a = [-b[0], -b[1]]);
+            }
             total += v.value;
             used += 1;
             for (d, g) in self.grad[ra].iter_mut().zip(&ga) {
@@ -845,7 +938,7 @@ impl Node for MotionLossNode {
         _inputs: &Inputs<'_>,
         _grads: &HashMap<&'static str, Grad>,
     ) -> Result<Vec<(&'static str, Grad)>> {
-        Ok(vec![("vertices2d", Grad::Points2(std::mem::take(&mut self.grad)))])
+        Ok(vec![("vertices2d", Grad::Points2(self.grad.clone()))])
     }
 }
 
@@ -916,7 +1009,7 @@ impl Node for SupervisionNode {
         _inputs: &Inputs<'_>,
         _grads: &HashMap<&'static str, Grad>,
     ) -> Result<Vec<(&'static str, Grad)>> {
-        Ok(vec![("params", Grad::Params(std::mem::take(&mut self.grad)))])
+        Ok(vec![("params", Grad::Params(self.grad.clone()))])
     }
 }
 
@@ -1068,4 +1161,110 @@ pub fn rotation_of(p: &Params) -> mocap_camera::Mat3 {
 pub fn rotate(p: &Params, x: &[[f32; 3]]) -> Vec<[f32; 3]> {
     let r = rotation_of(p);
     x.iter().map(|&v| mat_vec(&r, v)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::schema::CameraSettings;
+    use mocap_types::{Crop, Keypoints2d};
+
+    fn sample(crop: Crop) -> Sample {
+        Sample {
+            sequence: 0,
+            frame: 0,
+            crop,
+            input: Arc::new(Vec::new()),
+            keypoints: Keypoints2d::new(Vec::new(), Vec::new()).unwrap(),
+            mask: None,
+            flow: None,
+            rgb: None,
+            truth: None,
+        }
+    }
+
+    fn points() -> Vec<[f32; 3]> {
+        (0..12)
+            .map(|i| {
+                let t = i as f32;
+                [0.3 * (0.7 * t).sin(), 0.8 * (0.3 * t).cos() - 0.2, 0.25 * (1.3 * t).sin()]
+            })
+            .collect()
+    }
+
+    fn params() -> Params {
+        Params {
+            pose: vec![0.0; 69],
+            betas: vec![0.0; 10],
+            angles: [3.0, 0.4, -0.1],
+            trans: [0.05, -0.1],
+            focal: 180.0,
+        }
+    }
+
+    /// A linear loss `sum w . uv` of the projected points, in f64.
+    fn loss(node: &CameraNode, p: &Params, s: &Sample, x: &[[f32; 3]]) -> f64 {
+        node.camera(p, s)
+            .project(x)
+            .iter()
+            .enumerate()
+            .map(|(i, uv)| {
+                let w = [(0.37 * i as f64).sin(), (0.91 * i as f64).cos()];
+                w[0] * f64::from(uv[0]) + w[1] * f64::from(uv[1])
+            })
+            .sum()
+    }
+
+    /// d loss / d focal output through the camera node's vjp, against central differences, for
+    /// the fixed-depth camera and the known-focal camera (whose focal output is a log-depth).
+    #[test]
+    fn focal_output_gradient_matches_finite_differences() {
+        let crop = Crop::new([160.0, 120.0], 150.0, 64).unwrap();
+        let s = sample(crop);
+        let x = points();
+        for projection in [Projection::FixedDepth(5.0), Projection::KnownFocal(450.0)] {
+            let node = CameraNode::new(&CameraSettings { projection }).unwrap();
+            let p = params();
+            let g2: Vec<[f32; 2]> =
+                (0..x.len()).map(|i| [(0.37 * i as f32).sin(), (0.91 * i as f32).cos()]).collect();
+            let cam = node.camera(&p, &s);
+            let g = cam.vjp(&x, &g2, None).unwrap();
+            let analytic = f64::from(node.focal_grad(&g, &p, &s));
+            let h = 0.05;
+            let (mut a, mut b) = (p.clone(), p.clone());
+            a.focal += h;
+            b.focal -= h;
+            let fd = (loss(&node, &a, &s, &x) - loss(&node, &b, &s, &x)) / (2.0 * f64::from(h));
+            assert!(
+                (analytic - fd).abs() < 1e-3 * fd.abs().max(1.0),
+                "{projection:?}: analytic {analytic}, finite differences {fd}"
+            );
+            assert!(analytic.abs() > 1e-3, "{projection:?}: the focal output has no effect");
+        }
+    }
+
+    /// Under KnownFocal the body origin projects where it does under FixedDepth(nominal depth)
+    /// with the predicted focal length, the camera's focal length is the known one, and a
+    /// larger focal output means a nearer body.
+    #[test]
+    fn known_focal_reads_the_focal_output_as_a_depth() {
+        let crop = Crop::new([160.0, 120.0], 150.0, 64).unwrap();
+        let s = sample(crop);
+        let fixed =
+            CameraNode::new(&CameraSettings { projection: Projection::FixedDepth(5.0) }).unwrap();
+        let known =
+            CameraNode::new(&CameraSettings { projection: Projection::KnownFocal(450.0) }).unwrap();
+        let p = params();
+        let (a, b) = (fixed.camera(&p, &s), known.camera(&p, &s));
+        assert!((b.params.focal - 450.0).abs() < 1e-3, "{}", b.params.focal);
+        let (ua, ub) = (a.project(&[[0.0; 3]])[0], b.project(&[[0.0; 3]])[0]);
+        assert!((ua[0] - ub[0]).abs() < 1e-3 && (ua[1] - ub[1]).abs() < 1e-3, "{ua:?} {ub:?}");
+        let expected = 5.0 * 450.0 * crop.scale() / p.focal;
+        assert!((b.params.depth - expected).abs() < 1e-4 * expected, "{}", b.params.depth);
+        let nearer = known.camera(&Params { focal: 2.0 * p.focal, ..p.clone() }, &s);
+        assert!((nearer.params.depth - 0.5 * expected).abs() < 1e-4 * expected);
+        // The bodies differ only in their own perspective: a point off the origin moves.
+        let (va, vb) = (a.project(&[[0.3, 0.5, 0.4]])[0], b.project(&[[0.3, 0.5, 0.4]])[0]);
+        assert!((va[0] - vb[0]).abs() + (va[1] - vb[1]).abs() > 1e-2, "{va:?} {vb:?}");
+    }
 }

@@ -146,7 +146,12 @@ impl NodeKind {
                 LOSS_OUT,
             ),
             Self::MotionLoss(_) => (
-                ports![req("vertices2d", Points2d), req("flow", Flow), req("visible", Visibility)],
+                ports![
+                    req("vertices2d", Points2d),
+                    req("flow", Flow),
+                    req("visible", Visibility),
+                    opt("mask", Mask)
+                ],
                 LOSS_OUT,
             ),
             Self::ParameterSupervision(_) => {
@@ -182,5 +187,10 @@ impl NodeKind {
                 | Self::MotionLoss(_)
                 | Self::ParameterSupervision(_)
         )
+    }
+
+    /// Whether the node owns optimised parameters (the network or free parameters).
+    pub fn is_predictor(&self) -> bool {
+        matches!(self, Self::Regressor(_) | Self::FreeParameters(_))
     }
 }

@@ -7,7 +7,7 @@
 
 use crate::metrics::{markdown_table, MethodMetrics};
 use crate::nodes::*;
-use crate::sample::{Sample, SequenceSamples};
+use crate::sample::{Params, Sample, SequenceSamples};
 use crate::schema::{NodeKind, Schedule};
 use crate::sources::{self, SourceOptions};
 use crate::writers::{plot, write_atomic, Curve};
@@ -33,6 +33,12 @@ pub const CHECKPOINT: &str = "regressor.safetensors";
 pub struct RunOptions {
     /// Show progress bars (on a terminal).
     pub progress: bool,
+    /// Record per-loss gradient diagnostics of Adapt and Optimize (`diagnostics.json`,
+    /// `diagnostics.md`): at the first, middle and last iteration of every sequence, each loss
+    /// node's value and the norm of its own gradient with respect to the predicted parameters
+    /// (per group), its cosine with the direction to the ground truth and with the other losses'
+    /// gradients. Costs one extra backward pass per loss at those iterations.
+    pub diagnose: bool,
 }
 
 /// What a run produced.
@@ -203,8 +209,17 @@ impl Graph {
 
     /// One forward (and optionally backward) pass; returns each loss node's value.
     fn step(&mut self, step: &mut Step<'_>, backward: bool) -> Result<Vec<(usize, f64)>> {
+        let (store, losses) = self.forward(step)?;
+        if backward {
+            self.backward(step, &store, None)?;
+        }
+        Ok(losses)
+    }
+
+    /// The forward pass: every live node's outputs, and each loss node's value.
+    fn forward(&mut self, step: &mut Step<'_>) -> Result<(Store, Vec<(usize, f64)>)> {
         let n = self.nodes.len();
-        let mut store: Vec<HashMap<&'static str, Value>> = (0..n).map(|_| HashMap::new()).collect();
+        let mut store: Store = (0..n).map(|_| HashMap::new()).collect();
         let mut losses = Vec::new();
         for i in 0..n {
             if i == self.source {
@@ -251,41 +266,62 @@ impl Graph {
                 rest[0].insert(port, v);
             }
         }
-        if backward {
-            let mut grads: Vec<HashMap<&'static str, Grad>> =
-                (0..n).map(|_| HashMap::new()).collect();
-            for i in (0..n).rev() {
-                let mine = std::mem::take(&mut grads[i]);
-                if !self.live[i] || (mine.is_empty() && !self.kinds[i].is_loss()) {
+        Ok((store, losses))
+    }
+
+    /// The backward pass over a forward pass's `store`. With `only = Some(loss node)`, only that
+    /// loss seeds the gradient and nothing is updated: the gradient reaching the predictor's
+    /// parameters is returned instead (for diagnostics). Otherwise every loss seeds it and the
+    /// predictors take their optimiser step.
+    fn backward(
+        &mut self,
+        step: &mut Step<'_>,
+        store: &Store,
+        only: Option<usize>,
+    ) -> Result<Option<Vec<Params>>> {
+        let n = self.nodes.len();
+        let mut grads: Vec<HashMap<&'static str, Grad>> = (0..n).map(|_| HashMap::new()).collect();
+        for i in (0..n).rev() {
+            let mine = std::mem::take(&mut grads[i]);
+            let seeds = self.kinds[i].is_loss() && only.is_none_or(|o| o == i);
+            if !self.live[i] || (mine.is_empty() && !seeds) {
+                continue;
+            }
+            if only.is_some()
+                && (self.kinds[i].is_predictor()
+                    || matches!(self.kinds[i], NodeKind::GroundTruth(_)))
+            {
+                return Ok(match mine.get("params") {
+                    Some(Grad::Params(g)) => Some(g.clone()),
+                    _ => None,
+                });
+            }
+            let inputs: Inputs<'_> =
+                self.inputs[i].iter().map(|&(to, from, port)| (to, &store[from][port])).collect();
+            let id = &self.ids[i];
+            let _span = tracing::debug_span!("backward", node = id.as_str()).entered();
+            let gin = self.nodes[i]
+                .backward(step, &inputs, &mine)
+                .with_context(|| format!("node `{id}` ({}) backward", self.kinds[i].name()))?;
+            for (port, g) in gin {
+                let Some(&(_, from, fport)) = self.inputs[i].iter().find(|(to, _, _)| *to == port)
+                else {
                     continue;
-                }
-                let inputs: Inputs<'_> = self.inputs[i]
-                    .iter()
-                    .map(|&(to, from, port)| (to, &store[from][port]))
-                    .collect();
-                let id = &self.ids[i];
-                let _span = tracing::debug_span!("backward", node = id.as_str()).entered();
-                let gin = self.nodes[i]
-                    .backward(step, &inputs, &mine)
-                    .with_context(|| format!("node `{id}` ({}) backward", self.kinds[i].name()))?;
-                for (port, g) in gin {
-                    let Some(&(_, from, fport)) =
-                        self.inputs[i].iter().find(|(to, _, _)| *to == port)
-                    else {
-                        continue;
-                    };
-                    match grads[from].get_mut(fport) {
-                        Some(acc) => acc.accumulate(g)?,
-                        None => {
-                            grads[from].insert(fport, g);
-                        }
+                };
+                match grads[from].get_mut(fport) {
+                    Some(acc) => acc.accumulate(g)?,
+                    None => {
+                        grads[from].insert(fport, g);
                     }
                 }
             }
         }
-        Ok(losses)
+        Ok(None)
     }
 }
+
+/// The outputs of a forward pass, per node and port.
+type Store = Vec<HashMap<&'static str, Value>>;
 
 fn progress(enabled: bool, total: u64, what: &str) -> ProgressBar {
     if !enabled {
@@ -362,7 +398,14 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         NodeKind::SyntheticSequences(s) => s.sequences as u64,
         _ => 1,
     };
-    let mut sinks = SinkState { out: out.to_path_buf(), ..Default::default() };
+    let known_focal = graph.kinds.iter().find_map(|k| match k {
+        NodeKind::Camera(c) => match c.projection {
+            crate::schema::Projection::KnownFocal(f) => Some(f),
+            _ => None,
+        },
+        _ => None,
+    });
+    let mut sinks = SinkState { out: out.to_path_buf(), known_focal, ..Default::default() };
     let loss_ids = graph.loss_ids();
     let mut loss_curves: Vec<CurveAcc> = loss_ids.iter().map(|_| CurveAcc::default()).collect();
     let mut total_curve = CurveAcc::default();
@@ -378,6 +421,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         .map(|(j, (i, _))| (i, j))
         .collect();
 
+    let mut diagnostics: Vec<Diagnostic> = Vec::new();
     let schedule_name = match &p.spec.schedule {
         Schedule::Train { .. } => "Train",
         Schedule::Adapt { .. } => "Adapt",
@@ -546,7 +590,16 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                         depth,
                         sinks: &mut sinks,
                     };
-                    let losses = graph.step(&mut step, true)?;
+                    let losses = if opts.diagnose
+                        && (it == 0 || it == iterations / 2 || it + 1 == iterations)
+                    {
+                        let (store, losses) = graph.forward(&mut step)?;
+                        diagnostics.extend(graph.diagnose(&mut step, &store, seq.index, it)?);
+                        graph.backward(&mut step, &store, None)?;
+                        losses
+                    } else {
+                        graph.step(&mut step, true)?
+                    };
                     record(it, &losses, &mut sinks);
                     pb.inc(1);
                 }
@@ -569,6 +622,23 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 sinks.sequence_names.insert(seq.index, seq.name.clone());
                 let seed = Rng::new(p.spec.seed).fork(seq.index as u64).next_u64();
                 graph.begin_sequence(&seq.frames, seed)?;
+                if opts.diagnose {
+                    let pairs: Vec<(usize, usize)> =
+                        (0..seq.frames.len().saturating_sub(1)).map(|t| (t, t + 1)).collect();
+                    let mut step = Step {
+                        samples: &seq.frames,
+                        pairs: &pairs,
+                        mode: Mode::Evaluate,
+                        adam: AdamConfig::default(),
+                        bn: BnMode::Frozen,
+                        model: &model,
+                        depth,
+                        sinks: &mut sinks,
+                    };
+                    let (store, _) = graph.forward(&mut step)?;
+                    diagnostics.extend(graph.diagnose(&mut step, &store, seq.index, 0)?);
+                    sinks.frame_errors.clear();
+                }
                 evaluate_sequence(
                     &mut graph,
                     &seq,
@@ -585,6 +655,13 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
     }
 
     // Outputs.
+    if opts.diagnose && !diagnostics.is_empty() {
+        write_atomic(
+            &out.join("diagnostics.json"),
+            serde_json::to_string_pretty(&diagnostics)?.as_bytes(),
+        )?;
+        write_atomic(&out.join("diagnostics.md"), diagnostics_table(&diagnostics).as_bytes())?;
+    }
     let mut curves = vec![total_curve.curve("total loss")];
     for (id, c) in loss_ids.iter().zip(&loss_curves) {
         curves.push(c.curve(id));
@@ -709,4 +786,188 @@ fn evaluate_sequence(
         sinks.evaluated.append(&mut e);
     }
     Ok(())
+}
+
+/// Parameter groups of the flat layout (pose 69, betas 10, angles 3, translation 2, ln focal 1).
+const GROUPS: [(&str, std::ops::Range<usize>); 6] = [
+    ("pose", 0..69),
+    ("betas", 69..79),
+    ("angles", 79..82),
+    ("trans", 82..84),
+    ("ln_focal", 84..85),
+    ("all", 0..85),
+];
+
+/// One loss node's gradient at one step (see [`RunOptions::diagnose`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Diagnostic {
+    /// Sequence index.
+    pub sequence: usize,
+    /// Iteration of the schedule.
+    pub iteration: usize,
+    /// The loss node's id.
+    pub loss: String,
+    /// Its (weighted) value.
+    pub value: f64,
+    /// Norm of d loss / d parameters per group (`ln_focal`: with respect to the log focal
+    /// length), over the step's frames.
+    pub grad_norm: Vec<(String, f64)>,
+    /// Cosine of the descent direction (minus the gradient) with the direction from the
+    /// prediction to the ground truth, per group (positive: the loss pulls towards the truth).
+    pub cos_to_truth: Vec<(String, f64)>,
+    /// Cosine of this loss's gradient with every other loss's (all groups).
+    pub cos_with: Vec<(String, f64)>,
+}
+
+/// Flat parameter gradient with the focal entry taken with respect to ln f.
+fn flat_grad(g: &Params, p: &Params) -> Vec<f64> {
+    let mut v: Vec<f64> = g.pose.iter().chain(&g.betas).map(|&x| f64::from(x)).collect();
+    v.resize(79, 0.0);
+    v.extend(g.angles.iter().chain(&g.trans).map(|&x| f64::from(x)));
+    v.push(f64::from(g.focal) * f64::from(p.focal));
+    v
+}
+
+/// Flat direction from `p` to the truth `t` (angles wrapped, focal as ln).
+fn flat_to_truth(p: &Params, t: &Params) -> Vec<f64> {
+    let d = |a: f32, b: f32| f64::from(b) - f64::from(a);
+    let mut v: Vec<f64> = p.pose.iter().zip(&t.pose).map(|(&a, &b)| d(a, b)).collect();
+    v.extend(p.betas.iter().zip(&t.betas).map(|(&a, &b)| d(a, b)));
+    v.resize(79, 0.0);
+    for k in 0..3 {
+        let two_pi = 2.0 * std::f64::consts::PI;
+        let x = d(p.angles[k], t.angles[k]);
+        v.push(x - two_pi * (x / two_pi).round());
+    }
+    v.extend((0..2).map(|k| d(p.trans[k], t.trans[k])));
+    v.push(f64::from(t.focal.max(1e-3)).ln() - f64::from(p.focal.max(1e-3)).ln());
+    v
+}
+
+fn dot_range(a: &[Vec<f64>], b: &[Vec<f64>], r: &std::ops::Range<usize>) -> f64 {
+    a.iter().zip(b).map(|(x, y)| r.clone().map(|k| x[k] * y[k]).sum::<f64>()).sum()
+}
+
+fn cosine(a: &[Vec<f64>], b: &[Vec<f64>], r: &std::ops::Range<usize>) -> f64 {
+    let den = (dot_range(a, a, r) * dot_range(b, b, r)).sqrt();
+    if den > 0.0 {
+        dot_range(a, b, r) / den
+    } else {
+        0.0
+    }
+}
+
+impl Graph {
+    /// Each loss node's own gradient with respect to the predicted parameters of the step
+    /// (nothing is updated).
+    fn diagnose(
+        &mut self,
+        step: &mut Step<'_>,
+        store: &Store,
+        sequence: usize,
+        iteration: usize,
+    ) -> Result<Vec<Diagnostic>> {
+        let Some(pred) = self
+            .kinds
+            .iter()
+            .position(|k| k.is_predictor() || matches!(k, NodeKind::GroundTruth(_)))
+        else {
+            return Ok(Vec::new());
+        };
+        let Some(Value::Params(params)) = store[pred].get("params") else {
+            return Ok(Vec::new());
+        };
+        let params = params.clone();
+        let truth: Option<Vec<Vec<f64>>> = step
+            .samples
+            .iter()
+            .zip(&params)
+            .map(|(s, p)| s.truth.as_ref().map(|t| flat_to_truth(p, &t.params)))
+            .collect();
+        let losses: Vec<usize> =
+            (0..self.kinds.len()).filter(|&i| self.kinds[i].is_loss() && self.live[i]).collect();
+        let mut grads = Vec::with_capacity(losses.len());
+        for &i in &losses {
+            let g = self.backward(step, store, Some(i))?.unwrap_or_default();
+            let flat: Vec<Vec<f64>> = g.iter().zip(&params).map(|(g, p)| flat_grad(g, p)).collect();
+            grads.push(flat);
+        }
+        let mut out = Vec::with_capacity(losses.len());
+        for (j, &i) in losses.iter().enumerate() {
+            let g = &grads[j];
+            let value = match store[i].get("loss") {
+                Some(Value::Loss(v)) => *v,
+                _ => f64::NAN,
+            };
+            let neg: Vec<Vec<f64>> = g.iter().map(|x| x.iter().map(|v| -v).collect()).collect();
+            out.push(Diagnostic {
+                sequence,
+                iteration,
+                loss: self.ids[i].clone(),
+                value,
+                grad_norm: GROUPS
+                    .iter()
+                    .map(|(n, r)| (n.to_string(), dot_range(g, g, r).sqrt()))
+                    .collect(),
+                cos_to_truth: truth
+                    .as_ref()
+                    .map(|t| {
+                        GROUPS.iter().map(|(n, r)| (n.to_string(), cosine(&neg, t, r))).collect()
+                    })
+                    .unwrap_or_default(),
+                cos_with: losses
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, _)| *k != j)
+                    .map(|(k, &o)| (self.ids[o].clone(), cosine(g, &grads[k], &GROUPS[5].1)))
+                    .collect(),
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// Means over sequences per (iteration, loss), as Markdown.
+fn diagnostics_table(d: &[Diagnostic]) -> String {
+    let mut keys: Vec<(usize, String)> = Vec::new();
+    for x in d {
+        if !keys.iter().any(|k| k.0 == x.iteration && k.1 == x.loss) {
+            keys.push((x.iteration, x.loss.clone()));
+        }
+    }
+    keys.sort_by_key(|k| k.0);
+    let names: Vec<&str> = GROUPS.iter().map(|g| g.0).collect();
+    let mut s = String::from("| iteration | loss | value |");
+    for n in &names {
+        s += &format!(" |g| {n} |");
+    }
+    for n in &names {
+        s += &format!(" cos to truth {n} |");
+    }
+    s += " cos with other losses |\n|---|---|---:|";
+    s += &"---:|".repeat(2 * names.len());
+    s += "---|\n";
+    for (it, loss) in keys {
+        let rows: Vec<&Diagnostic> =
+            d.iter().filter(|x| x.iteration == it && x.loss == loss).collect();
+        let k = rows.len() as f64;
+        let mean = |f: &dyn Fn(&Diagnostic) -> f64| rows.iter().map(|r| f(r)).sum::<f64>() / k;
+        s += &format!("| {it} | {loss} | {:.4} |", mean(&|r| r.value));
+        for g in 0..names.len() {
+            s += &format!(" {:.3} |", mean(&|r| r.grad_norm[g].1));
+        }
+        for g in 0..names.len() {
+            s += &format!(" {:.2} |", mean(&|r| r.cos_to_truth.get(g).map_or(f64::NAN, |c| c.1)));
+        }
+        let others: Vec<String> = rows[0]
+            .cos_with
+            .iter()
+            .enumerate()
+            .map(|(o, (n, _))| {
+                format!("{n} {:.2}", mean(&|r| r.cos_with.get(o).map_or(f64::NAN, |c| c.1)))
+            })
+            .collect();
+        s += &format!(" {} |\n", others.join(", "));
+    }
+    s
 }

@@ -171,6 +171,9 @@ pub enum FreeInit {
     GtRotation,
     /// Ground-truth camera rotation and translation.
     GtRotationTranslation,
+    /// Every parameter from the ground truth (to test where a loss's minimum lies: with exact
+    /// evidence, optimising from the truth should stay there).
+    GroundTruth,
 }
 
 /// Settings of [`NodeKind::FreeParameters`].
@@ -251,6 +254,16 @@ pub struct MotionLossSettings {
     /// Weight of the loss in the total.
     #[serde(default = "one")]
     pub weight: f32,
+    /// Back-propagate through the flow sample's position (the exact gradient of the loss,
+    /// `-(s + J^T s) / N` at frame t). `false` treats the sampled flow as a constant target
+    /// (`-s / N`): the flow image's spatial derivative `J` is large and meaningless at the
+    /// silhouette, where the person's flow meets the background's.
+    #[serde(default = "yes")]
+    pub flow_gradient: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Settings of [`NodeKind::ParameterSupervision`]: a weight per parameter group.

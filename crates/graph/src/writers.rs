@@ -100,16 +100,21 @@ pub fn write_params(sinks: &SinkState, model: &BodyModel, depth: f32) -> Result<
             betas.extend(p.betas.iter().copied().chain(std::iter::repeat(0.0)).take(10));
             body.extend_from_slice(&p.pose);
             orient.extend(mocap_camera::matrix_to_axis_angle(&r));
+            // Under KnownFocal the focal output is a log-depth (CameraNode).
+            let (f_full, d) = match sinks.known_focal {
+                None => (p.focal / c.scale(), depth),
+                Some(f) => (f, depth * f * c.scale() / p.focal),
+            };
             transl.extend([
                 p.trans[0] + rj0[0] - j0[0],
                 p.trans[1] + rj0[1] - j0[1],
-                depth + rj0[2] - j0[2],
+                d + rj0[2] - j0[2],
             ]);
-            focal.push(p.focal / c.scale());
+            focal.push(f_full);
             crop.extend([c.centre[0], c.centre[1], c.side]);
             frames.push(serde_json::json!({
                 "frame": frame, "body_pose": p.pose, "betas": p.betas, "angles": p.angles,
-                "trans": p.trans, "focal_crop": p.focal, "crop": {"centre": c.centre, "side": c.side, "size": c.size},
+                "trans": p.trans, "focal_crop": p.focal, "focal_length": f_full, "depth": d, "crop": {"centre": c.centre, "side": c.side, "size": c.size},
             }));
         }
         let path = dir.join(format!("{name}.npz"));

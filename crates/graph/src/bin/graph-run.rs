@@ -21,6 +21,9 @@ struct Args {
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
+    /// Record per-loss gradient diagnostics (`diagnostics.json`, `diagnostics.md`).
+    #[arg(long)]
+    diagnose: bool,
 }
 
 fn main() {
@@ -71,7 +74,7 @@ fn run() -> Result<()> {
                 .with_filter(filter()),
         )
         .init();
-    let opts = RunOptions { progress: !args.quiet };
+    let opts = RunOptions { progress: !args.quiet, diagnose: args.diagnose };
     let start = std::time::Instant::now();
     match job {
         Job::One(p) => {
