@@ -431,7 +431,8 @@ impl MeshBvh {
         self.closest_hit_v(v3(dir), tmin, tmax)
     }
 
-    /// One ray through the packet traversal (the other lanes unused).
+    /// One ray through the packet traversal (the other lanes unused): the BVH slot of the
+    /// closest hit, or for an any-hit query `Some(_)` when something is hit.
     fn single_packet(&self, d: Vec3A, tmin: f32, tmax: f32, closest: bool) -> Option<usize> {
         if tmin.is_nan() || tmax.is_nan() || tmin > tmax {
             return None;
@@ -444,7 +445,12 @@ impl MeshBvh {
         p.set(0, d.to_array(), tmax);
         let mut stack = Vec::new();
         crate::packet::trace_packet(&self.flat.nodes, &self.tris, closest, &mut p, &mut stack);
-        (p.slot[0] != u32::MAX).then_some(p.slot[0] as usize)
+        if closest {
+            (p.slot[0] != u32::MAX).then_some(p.slot[0] as usize)
+        } else {
+            // An any-hit query only changes `tmax` (to -inf) on a hit; the slot is not kept.
+            (p.tmax[0] != tmax).then_some(0)
+        }
     }
 
     #[inline]

@@ -292,11 +292,12 @@ fn le_mask<const L: u8>(a: &Lanes, b: &Lanes) -> u32 {
     }
 }
 
-/// The edge-function test of [`Tri::intersect`] on all lanes: hit flags and `t`.
+/// The edge-function test of [`Tri::intersect`] on all lanes, applied: a lane that hits
+/// triangle `id` within its range gets `tmax = t`, `slot = id` (`CLOSEST`) or retires
+/// (`tmax = -inf`; the slot is not tracked).
 #[inline(always)]
-fn tri_test(t: &Tri, d: &[Lanes; 3], tmin: f32, tmax: &Lanes, closest: bool) -> ([bool; W], Lanes) {
-    let mut hit = [false; W];
-    let mut tt = [0.0; W];
+fn tri_update<const CLOSEST: bool>(t: &Tri, id: u32, p: &mut Packet) {
+    let (d, tmin) = (&p.d, p.tmin);
     for i in 0..W {
         let (x, y, z) = (d[0][i], d[1][i], d[2][i]);
         let wa = (x * t.na[0] + y * t.na[1]) + z * t.na[2];
@@ -307,15 +308,19 @@ fn tri_test(t: &Tri, d: &[Lanes; 3], tmin: f32, tmax: &Lanes, closest: bool) -> 
         let pos = (wa >= 0.0) & (wb >= 0.0) & (wc >= 0.0);
         let neg = (wa <= 0.0) & (wb <= 0.0) & (wc <= 0.0);
         // Closest hit keeps the first of equal distances (strictly nearer replaces).
-        let within = if closest { s < tmax[i] } else { s <= tmax[i] };
-        hit[i] = (pos | neg) & (den != 0.0) & (s >= tmin) & within;
-        tt[i] = s;
+        let within = if CLOSEST { s < p.tmax[i] } else { s <= p.tmax[i] };
+        let hit = (pos | neg) & (den != 0.0) & (s >= tmin) & within;
+        let new_t = if CLOSEST { s } else { f32::NEG_INFINITY };
+        p.tmax[i] = if hit { new_t } else { p.tmax[i] };
+        if CLOSEST {
+            p.slot[i] = if hit { id } else { p.slot[i] };
+        }
     }
-    (hit, tt)
 }
 
 /// A packet's rays `t d`, `t` in `[tmin, tmax[i]]`: directions, per-lane `tmax` (below `tmin`:
-/// retired or unused lane) and the BVH slot of the hit found (`u32::MAX`: none).
+/// retired or unused lane) and, for closest-hit queries, the BVH slot of the hit found
+/// (`u32::MAX`: none).
 pub(crate) struct Packet {
     pub d: [Lanes; 3],
     pub tmin: f32,
@@ -352,7 +357,7 @@ impl Packet {
 
 /// Traces a packet through the tree: for `CLOSEST`, the nearest hit per lane (`tmax` becomes
 /// its distance, `slot` its triangle); otherwise any hit on `[tmin, tmax]` (`tmax` becomes
-/// `-inf` and `slot` the triangle found). `stack` is scratch.
+/// `-inf`). `stack` is scratch.
 #[inline(always)]
 fn trace<const CLOSEST: bool, const L: u8>(
     nodes: &[Node],
@@ -385,13 +390,7 @@ fn trace<const CLOSEST: bool, const L: u8>(
             }
             let a = n.child[c] as usize;
             for (k, t) in tris[a..a + n.count[c] as usize].iter().enumerate() {
-                let (hit, s) = tri_test(t, &p.d, p.tmin, &p.tmax, CLOSEST);
-                let id = (a + k) as u32;
-                for i in 0..W {
-                    let new_t = if CLOSEST { s[i] } else { f32::NEG_INFINITY };
-                    p.tmax[i] = if hit[i] { new_t } else { p.tmax[i] };
-                    p.slot[i] = if hit[i] { id } else { p.slot[i] };
-                }
+                tri_update::<CLOSEST>(t, (a + k) as u32, p);
             }
             if !CLOSEST && p.live::<L>() == 0 {
                 return;
