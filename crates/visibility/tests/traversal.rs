@@ -269,6 +269,7 @@ fn every_instruction_set_level_agrees() {
             "packets_handle_axis_parallel_rays_and_degenerate_triangles",
             "packets_match_inside_a_closed_mesh_and_on_the_capsule_body",
             "render_tiles_match_single_ray_closest_hits",
+            "packet_render_of_the_capsule_body_matches_brute_force",
         ] {
             let out = std::process::Command::new(&exe)
                 .args(["--exact", test, "--test-threads", "1"])
@@ -283,4 +284,33 @@ fn every_instruction_set_level_agrees() {
             );
         }
     }
+}
+
+#[test]
+fn packet_render_of_the_capsule_body_matches_brute_force() {
+    // Odd size (partial tiles), the forearm over the torso: occlusion edges in the picture.
+    let m = capsule_body(3.0, 1);
+    let bvh = MeshBvh::build(&m.vertices, &m.faces).unwrap();
+    let intr = Intrinsics { fx: 70.0, fy: 75.0, cx: 20.3, cy: 28.9, width: 41, height: 57 };
+    let r = bvh.render(&intr).unwrap();
+    let b = mocap_visibility::brute::brute_force_render(&m.vertices, &m.faces, &intr);
+    let (mut fg, mut differ) = (0, 0);
+    for k in 0..r.face.len() {
+        assert_eq!(r.face[k] == NO_FACE, b.face[k] == NO_FACE, "pixel {k}: hit / miss");
+        if b.face[k] == NO_FACE {
+            continue;
+        }
+        fg += 1;
+        // Same depth; a different face only at a shared edge or vertex (same depth).
+        assert!((r.depth[k] - b.depth[k]).abs() < 1e-5 * b.depth[k], "pixel {k} depth");
+        if r.face[k] != b.face[k] {
+            differ += 1;
+        } else {
+            for i in 0..3 {
+                assert!((r.bary[k][i] - b.bary[k][i]).abs() < 1e-4, "pixel {k} bary");
+            }
+        }
+    }
+    assert!(fg > 300, "{fg} foreground pixels");
+    assert!(differ <= 3, "{differ} pixels differ");
 }
