@@ -108,8 +108,9 @@ impl Tri {
 
 /// Quality preset of a BVH build (obvhs's `BvhBuildParams` presets, PLOC based): slower builds
 /// give trees that trace faster. The default, `Fast`, traced the body's facet rays about 30%
-/// faster than `VeryFast` at a similar build time on this project's machine; since frames are
-/// refitted, the build cost is paid rarely.
+/// faster than `VeryFast` with obvhs's single-ray traversal at a similar build time on this
+/// project's machine; with the packet traversal the presets trace within a few percent of each
+/// other (BENCHMARKS.md). Since frames are refitted, the build cost is paid rarely.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum BuildQuality {
     /// obvhs `very_fast_build` (PLOC search distance 1, little reinsertion).
