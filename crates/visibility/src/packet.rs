@@ -11,17 +11,20 @@
 //!   code of their direction; pixel rays in 4 x 4 tiles) walk the tree together: a child is
 //!   entered when its box is hit by at least one live ray, and the box and triangle tests run
 //!   over the 16 lanes at once (16 f32 lanes = one AVX-512 register, two AVX2 registers). An
-//!   occlusion ray retires when it finds any hit (its `tmax` becomes negative, so no box admits
+//!   occlusion ray retires when it finds any hit (its `tmax` becomes `-inf`, so no box admits
 //!   it any more), and the packet stops when all its rays are retired.
 //! - **Exactness.** The triangle test is [`crate::mesh::Tri`]'s edge-function test evaluated in
 //!   the same order of operations (no fused multiply-add), so every (ray, triangle) decision is
 //!   bit-identical to the single-ray path; leaf boxes are padded by a relative `2^-20`, so the
 //!   box tests' rounding never culls a triangle the triangle test would accept. The answer of
 //!   an occlusion query is then "does any triangle pass the triangle test", whatever the tree
-//!   or the order; tests check it against an exhaustive scan.
+//!   or the order (the one exception would be a grazing ray whose computed `t = det / den` is
+//!   off by more than the padding across the end of the segment); tests check it against an
+//!   exhaustive scan and found no difference.
 //!
 //! The kernels are plain loops over `[f32; W]` arrays, compiled three times (AVX-512, AVX2 and
-//! the baseline target) and chosen at run time; the compiler vectorises them.
+//! the baseline target) and chosen at run time; the compiler vectorises them, and the lane
+//! masks are taken with compare-to-mask intrinsics ([`le_mask`]).
 
 // The kernels index several per-lane arrays in step.
 #![allow(clippy::needless_range_loop)]

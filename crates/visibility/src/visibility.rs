@@ -63,7 +63,8 @@ impl MeshBvh {
     /// the Morton code of their ray direction at the last build), in parallel (rayon) over
     /// chunks of 1024 facets. The answer does not depend on the traversal: each (ray,
     /// triangle) decision is the same f32 test, and box tests are conservative, so the result
-    /// equals the exhaustive scan [`crate::brute::exhaustive_facet_visibility_f32`] (tested).
+    /// equals the exhaustive scan [`crate::brute::exhaustive_facet_visibility_f32`] (tested;
+    /// in principle a grazing ray with a badly rounded hit distance could differ).
     pub fn facet_visibility(&self, eps: f32, out: &mut [bool]) -> Result<()> {
         self.facet_visibility_with(eps, Traversal::Packet, true, out)
     }
