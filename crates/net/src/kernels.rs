@@ -392,6 +392,22 @@ fn fold_affine(mean: &[f32], inv_std: &[f32], gamma: &[f32], beta: &[f32]) -> (V
     (a, shift)
 }
 
+/// LeakyReLU of the BatchNorm affine map, one element.
+#[inline(always)]
+fn affine_lrelu(x: f32, a: f32, shift: f32, slope: f32) -> f32 {
+    let z = a * x + shift;
+    if z > 0.0 {
+        z
+    } else {
+        z * slope
+    }
+}
+
+/// Rows per task of the element-wise BatchNorm loops (about 16 K values).
+fn bn_rows_per_task(c: usize) -> usize {
+    (16384 / c).max(1)
+}
+
 /// Fused BatchNorm + LeakyReLU forward: `y = lrelu(gamma * (x - mean) * inv_std + beta)`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn bn_lrelu_forward(
@@ -405,19 +421,40 @@ pub(crate) fn bn_lrelu_forward(
     slope: f32,
     y: &mut [f32],
 ) {
-    let (a, bb) = fold_affine(mean, inv_std, gamma, beta);
-    let rows_per = (16384 / c).max(1);
-    y[..rows * c]
-        .par_chunks_mut(rows_per * c)
-        .zip(x[..rows * c].par_chunks(rows_per * c))
-        .for_each(|(ys, xs)| {
-            for (yr, xr) in ys.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
-                for (((y, x), a), b) in yr.iter_mut().zip(xr).zip(&a).zip(&bb) {
-                    let z = a * x + b;
-                    *y = if z > 0.0 { z } else { z * slope };
-                }
+    let (a, sh) = fold_affine(mean, inv_std, gamma, beta);
+    let (a, sh) = (&a[..c], &sh[..c]);
+    let per = bn_rows_per_task(c) * c;
+    y[..rows * c].par_chunks_mut(per).zip(x[..rows * c].par_chunks(per)).for_each(|(ys, xs)| {
+        for (yr, xr) in ys.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
+            let xr = &xr[..c];
+            for j in 0..c {
+                yr[j] = affine_lrelu(xr[j], a[j], sh[j], slope);
             }
-        });
+        }
+    });
+}
+
+/// [`bn_lrelu_forward`] in place (`y` holds the input and receives the output; same values).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn bn_lrelu_inplace(
+    rows: usize,
+    c: usize,
+    y: &mut [f32],
+    mean: &[f32],
+    inv_std: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    slope: f32,
+) {
+    let (a, sh) = fold_affine(mean, inv_std, gamma, beta);
+    let (a, sh) = (&a[..c], &sh[..c]);
+    y[..rows * c].par_chunks_mut(bn_rows_per_task(c) * c).for_each(|ys| {
+        for yr in ys.chunks_exact_mut(c) {
+            for j in 0..c {
+                yr[j] = affine_lrelu(yr[j], a[j], sh[j], slope);
+            }
+        }
+    });
 }
 
 /// Fused BatchNorm + LeakyReLU backward. With `batch_stats` the mean and variance are functions
@@ -473,7 +510,7 @@ pub(crate) fn bn_lrelu_backward(
     } else {
         (vec![0.0; c], vec![0.0; c])
     };
-    let rows_per = (16384 / c).max(1);
+    let rows_per = bn_rows_per_task(c);
     dx[..rows * c].par_chunks_mut(rows_per * c).enumerate().for_each(|(ch, dxs)| {
         for (k, dxr) in dxs.chunks_exact_mut(c).enumerate() {
             let r = ch * rows_per + k;

@@ -4,7 +4,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use dfdx::shapes::{Const, HasShape, Rank0, Rank1, Shape};
-use dfdx::tensor::{Cpu, NoneTape, OwnedTape, PutTape, Tape, TensorFromVec};
+use dfdx::tensor::{Cpu, OwnedTape, PutTape, Tape, TensorFromVec};
 use dfdx::tensor_ops::{Backward, ReshapeTo, SumTo};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -12,7 +12,7 @@ use rayon::prelude::*;
 
 use crate::config::{AdamConfig, BnMode, NetConfig, Preset};
 use crate::head::{self, Prediction, PredictionGrad, SupervisionWeights};
-use crate::kernels::BnStats;
+use crate::kernels::{self, BnStats, ConvGeom};
 use crate::ops::{self, Act2, Act4, BnUse, Param, ParamDyn, Pool};
 use crate::NetError;
 
@@ -62,6 +62,11 @@ impl<const CO: usize, const K: usize, const S: usize> ConvBn<CO, K, S> {
         })
     }
 
+    /// 1 / sqrt(running_var + eps) per channel.
+    fn running_inv_std(&self, eps: f32) -> Vec<f32> {
+        self.running_var.iter().map(|v| 1.0 / (v + eps).sqrt()).collect()
+    }
+
     fn fwd<T: Tape<f32, Cpu>>(
         &self,
         name: &str,
@@ -95,8 +100,7 @@ impl<const CO: usize, const K: usize, const S: usize> ConvBn<CO, K, S> {
                 Ok((out, Some(stats)))
             }
             Norm::Running => {
-                let inv: Vec<f32> =
-                    self.running_var.iter().map(|v| 1.0 / (v + ctx.eps).sqrt()).collect();
+                let inv = self.running_inv_std(ctx.eps);
                 let mode = BnUse::Fixed(&self.running_mean, &inv);
                 let (out, _) =
                     ops::bn_lrelu(y, &self.gamma, &self.beta, mode, ctx.slope, &ctx.pool)
@@ -106,6 +110,9 @@ impl<const CO: usize, const K: usize, const S: usize> ConvBn<CO, K, S> {
         }
     }
 }
+
+/// NHWC dimensions (batch, height, width, channels).
+type Dims4 = (usize, usize, usize, usize);
 
 /// A taped activation and the batch statistics its BatchNorm used (if any).
 type TapedOut = (Act4<OwnedTape<f32, Cpu>>, Option<BnStats>);
@@ -120,12 +127,16 @@ pub(crate) trait ConvLayer: Send + Sync {
         first: bool,
         ctx: &Ctx,
     ) -> Result<TapedOut, NetError>;
-    fn fwd_none(
+    /// Inference on plain NHWC buffers (running statistics, no tape, no dfdx tensors): the same
+    /// kernels and values as a frozen-statistics taped forward. Returns the output and its
+    /// dimensions.
+    fn fwd_plain(
         &self,
         name: &str,
-        x: Act4<NoneTape>,
+        x: &[f32],
+        dims: Dims4,
         ctx: &Ctx,
-    ) -> Result<Act4<NoneTape>, NetError>;
+    ) -> Result<(Vec<f32>, Dims4), NetError>;
     fn update_running(&mut self, stats: &BnStats, rows: usize, momentum: f32);
     fn visit<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a dyn ParamDyn)>);
     fn visit_mut<'a>(&'a mut self, prefix: &str, out: &mut Vec<(String, &'a mut dyn ParamDyn)>);
@@ -144,13 +155,33 @@ impl<const CO: usize, const K: usize, const S: usize> ConvLayer for ConvBn<CO, K
     ) -> Result<TapedOut, NetError> {
         self.fwd(name, x, norm, first, ctx)
     }
-    fn fwd_none(
+    fn fwd_plain(
         &self,
         name: &str,
-        x: Act4<NoneTape>,
+        x: &[f32],
+        (b, h, w, ci): Dims4,
         ctx: &Ctx,
-    ) -> Result<Act4<NoneTape>, NetError> {
-        Ok(self.fwd(name, x, Norm::Running, true, ctx)?.0)
+    ) -> Result<(Vec<f32>, Dims4), NetError> {
+        let g = ConvGeom { batch: b, h, w, ci, co: CO, k: K, s: S };
+        if self.w.value.len() != g.w_len() || x.len() != g.in_len() {
+            return Err(dfdx_err(name, dfdx::tensor::CpuError::WrongNumElements));
+        }
+        let mut col = ctx.pool.take(g.out_rows() * g.kkc());
+        let mut y = ctx.pool.take(g.out_len());
+        kernels::conv_forward(&g, x, &self.w.value, &mut col, &mut y);
+        ctx.pool.give(col);
+        let inv = self.running_inv_std(ctx.eps);
+        kernels::bn_lrelu_inplace(
+            g.out_rows(),
+            CO,
+            &mut y,
+            &self.running_mean,
+            &inv,
+            &self.gamma.value,
+            &self.beta.value,
+            ctx.slope,
+        );
+        Ok((y, (b, g.ho(), g.wo(), CO)))
     }
     fn update_running(&mut self, stats: &BnStats, rows: usize, momentum: f32) {
         let unbias = rows as f32 / (rows as f32 - 1.0);
@@ -211,6 +242,24 @@ impl<SW: Shape, SB: Shape> Dense<SW, SB> {
     ) -> Result<Act2<T>, NetError> {
         ops::dense(x, &self.w, &self.b, slope, &ctx.pool, true).map_err(|e| dfdx_err(name, e))
     }
+    /// Inference on a plain `b x in` buffer (the same kernel as the taped forward).
+    fn fwd_plain(
+        &self,
+        name: &str,
+        x: &[f32],
+        b: usize,
+        slope: Option<f32>,
+        ctx: &Ctx,
+    ) -> Result<Vec<f32>, NetError> {
+        let o = self.b.value.len();
+        let i = x.len() / b.max(1);
+        if b == 0 || x.len() != b * i || self.w.value.len() != o * i {
+            return Err(dfdx_err(name, dfdx::tensor::CpuError::WrongNumElements));
+        }
+        let mut y = ctx.pool.take(b * o);
+        kernels::dense_forward(b, i, o, x, &self.w.value, &self.b.value, slope, &mut y);
+        Ok(y)
+    }
     fn visit<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a dyn ParamDyn)>) {
         out.push((format!("{prefix}.weight"), &self.w));
         out.push((format!("{prefix}.bias"), &self.b));
@@ -258,7 +307,8 @@ pub(crate) trait Backbone: Send + Sync {
         x: Act2<OwnedTape<f32, Cpu>>,
         ctx: &Ctx,
     ) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError>;
-    fn fc_none(&self, x: Act2<NoneTape>, ctx: &Ctx) -> Result<Act2<NoneTape>, NetError>;
+    /// The fully connected layers on a plain `b x features` buffer.
+    fn fc_plain(&self, x: &[f32], b: usize, ctx: &Ctx) -> Result<Vec<f32>, NetError>;
     fn visit_fc<'a>(&'a self, out: &mut Vec<(String, &'a dyn ParamDyn)>);
     fn visit_all_mut<'a>(&'a mut self, out: &mut Vec<(String, &'a mut dyn ParamDyn)>);
 }
@@ -339,8 +389,13 @@ impl<
     ) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError> {
         self.fc(x, ctx)
     }
-    fn fc_none(&self, x: Act2<NoneTape>, ctx: &Ctx) -> Result<Act2<NoneTape>, NetError> {
-        self.fc(x, ctx)
+    fn fc_plain(&self, x: &[f32], b: usize, ctx: &Ctx) -> Result<Vec<f32>, NetError> {
+        let h1 = self.fc1.fwd_plain("fc1", x, b, Some(ctx.slope), ctx)?;
+        let h2 = self.fc2.fwd_plain("fc2", &h1, b, Some(ctx.slope), ctx)?;
+        ctx.pool.give(h1);
+        let out = self.out.fwd_plain("out", &h2, b, None, ctx)?;
+        ctx.pool.give(h2);
+        Ok(out)
     }
     fn visit_fc<'a>(&'a self, out: &mut Vec<(String, &'a dyn ParamDyn)>) {
         self.fc1.visit("fc1", out);
@@ -506,11 +561,15 @@ impl Regressor {
         let b = images.len() / n;
         let c = self.cfg.input.channels();
         let hw = self.cfg.input.size * self.cfg.input.size;
+        let s = self.cfg.input.size;
         let mut nhwc = vec![0.0f32; images.len()];
-        nhwc.par_chunks_mut(n).zip(images.par_chunks(n)).for_each(|(dst, src)| {
-            for ch in 0..c {
-                for p in 0..hw {
-                    dst[p * c + ch] = src[ch * hw + p];
+        // One task per (sample, image row), so batch 1 uses every thread too.
+        nhwc.par_chunks_mut(s * c).enumerate().for_each(|(row, dst)| {
+            let (b, y) = (row / s, row % s);
+            let src = &images[b * n..(b + 1) * n];
+            for (x, px) in dst.chunks_exact_mut(c).enumerate() {
+                for (ch, v) in px.iter_mut().enumerate() {
+                    *v = src[ch * hw + y * s + x];
                 }
             }
         });
@@ -551,15 +610,16 @@ impl Regressor {
         let s = self.cfg.input.size;
         let c = self.cfg.input.channels();
         let ctx = self.ctx();
-        let mut x: Act4<NoneTape> =
-            self.dev.try_tensor_from_vec(x, (b, s, s, c)).map_err(|e| dfdx_err("input", e))?;
+        let (mut x, mut dims) = (x, (b, s, s, c));
         for (name, layer) in self.net.convs() {
-            x = layer.fwd_none(&name, x, &ctx)?;
+            let (y, d) = layer.fwd_plain(&name, &x, dims, &ctx)?;
+            ctx.pool.give(std::mem::replace(&mut x, y));
+            dims = d;
         }
-        let (b, h, w, c) = *x.shape();
-        let flat = x.try_reshape_like(&(b, h * w * c)).map_err(|e| dfdx_err("flatten", e))?;
-        let out = self.net.fc_none(flat, &ctx)?;
-        Ok(out.as_vec())
+        // NHWC flattens to (b, h * w * c) as it is.
+        let out = self.net.fc_plain(&x, b, &ctx)?;
+        ctx.pool.give(x);
+        Ok(out)
     }
 
     /// Inference: decoded predictions with frozen weights and running BatchNorm statistics.

@@ -16,10 +16,10 @@
 use rayon::prelude::*;
 
 /// Rows of `a` per register tile.
-const MR: usize = 6;
+const MR: usize = 4;
 /// Rows of `w` (output columns) per register tile.
-const NR: usize = 4;
-/// k-block length (a `NR x KC` weight tile is 16 KB).
+const NR: usize = 6;
+/// k-block length (a `NR x KC` weight tile is 24 KB).
 const KC: usize = 1024;
 
 /// A raw output pointer shared by tasks that write disjoint columns.
@@ -138,14 +138,10 @@ fn micro(
     macro_rules! by_shape {
         ($f:ident) => {
             match (mr, nr) {
-                (6, 4) => $f::<6, 4>(kc, a, lda, w, ldw, out),
-                (5, 4) => $f::<5, 4>(kc, a, lda, w, ldw, out),
-                (4, 4) => $f::<4, 4>(kc, a, lda, w, ldw, out),
-                (3, 4) => $f::<3, 4>(kc, a, lda, w, ldw, out),
-                (2, 4) => $f::<2, 4>(kc, a, lda, w, ldw, out),
-                (1, 4) => $f::<1, 4>(kc, a, lda, w, ldw, out),
-                (6, _) => $f::<6, 1>(kc, a, lda, w, ldw, out),
-                (5, _) => $f::<5, 1>(kc, a, lda, w, ldw, out),
+                (4, 6) => $f::<4, 6>(kc, a, lda, w, ldw, out),
+                (3, 6) => $f::<3, 6>(kc, a, lda, w, ldw, out),
+                (2, 6) => $f::<2, 6>(kc, a, lda, w, ldw, out),
+                (1, 6) => $f::<1, 6>(kc, a, lda, w, ldw, out),
                 (4, _) => $f::<4, 1>(kc, a, lda, w, ldw, out),
                 (3, _) => $f::<3, 1>(kc, a, lda, w, ldw, out),
                 (2, _) => $f::<2, 1>(kc, a, lda, w, ldw, out),
@@ -379,15 +375,15 @@ mod tests {
     fn portable_kernels_match_naive() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(7);
         let (kc, lda, ldw) = (37, 40, 41);
-        let a: Vec<f32> = (0..6 * lda).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        let w: Vec<f32> = (0..4 * ldw).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        let r = naive(6, 4, kc, &a, lda, &w, ldw);
+        let a: Vec<f32> = (0..MR * lda).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let w: Vec<f32> = (0..NR * ldw).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let r = naive(MR, NR, kc, &a, lda, &w, ldw);
         for fma in [false, true] {
-            let mut out = vec![0.0f32; 6 * NR];
+            let mut out = vec![0.0f32; MR * NR];
             if fma {
-                micro_portable::<6, 4, true>(kc, &a, lda, &w, ldw, &mut out);
+                micro_portable::<MR, NR, true>(kc, &a, lda, &w, ldw, &mut out);
             } else {
-                micro_portable::<6, 4, false>(kc, &a, lda, &w, ldw, &mut out);
+                micro_portable::<MR, NR, false>(kc, &a, lda, &w, ldw, &mut out);
             }
             for (g, want) in out.iter().zip(&r) {
                 assert!((*g as f64 - want).abs() < 1e-5, "{g} vs {want}");
