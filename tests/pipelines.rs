@@ -277,6 +277,49 @@ fn surreal_clips_run_through_the_self_supervised_losses() {
     assert!(s.losses.iter().all(|(_, v)| v.is_finite() && *v > 0.0), "{:?}", s.losses);
 }
 
+/// A pipeline on the committed SURREAL fixture with the given predictor, keypoint loss and
+/// metrics.
+fn surreal_pipeline(predictor: &str, schedule: &str) -> String {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/data/tests/data/surreal");
+    format!(
+        r#"Pipeline(
+    nodes: {{
+        "data": (kind: SurrealClips(root: "{}", max_frames: 3)),
+        {predictor}
+        "body": (kind: Smpl(), inputs: {{ "params": "net.params" }}),
+        "cam": (kind: Camera(), inputs: {{
+            "params": "net.params", "vertices": "body.vertices", "joints": "body.joints",
+        }}),
+{KPT}
+        "metrics": (kind: Metrics(), inputs: {{
+            "vertices": "cam.vertices_cam", "joints": "cam.joints_cam", "gt": "data.gt",
+        }}),
+    }},
+    schedule: {schedule},
+)"#,
+        root.display()
+    )
+}
+
+#[test]
+fn surreal_clips_give_ground_truth_to_the_metrics() {
+    let dir = temp_dir("surreal-truth");
+    // The clip's ground truth predicts itself: zero error. (Its re-projection is checked in
+    // mocap-graph's sources tests; the fixture's joints2D come from a hand-made skeleton, not
+    // from its pose, so the keypoint loss says nothing here.)
+    let truth = run(&surreal_pipeline(TRUTH, "Evaluate"), &dir, "truth");
+    let m = truth.metrics.expect("SurrealClips has ground truth");
+    assert_eq!(m.frames, 3);
+    assert!(m.per_joint_mm < 1e-2 && m.surface_mm < 1e-2 && m.pa_mpjpe_mm < 1e-2, "{m:?}");
+    // A network's predictions are measured in millimetres against it.
+    let net = run(&surreal_pipeline(NET, "Evaluate"), &dir, "net");
+    let m = net.metrics.expect("metrics of the network");
+    assert_eq!(m.frames, 3);
+    for v in [m.per_joint_mm, m.surface_mm, m.recon_mm, m.pa_mpjpe_mm] {
+        assert!(v.is_finite() && v > 1.0 && v < 5000.0, "{m:?}");
+    }
+}
+
 /// The true focal length of the test pipelines' sequence and the mean depth of its pelvis in
 /// the true camera (the generator with the same preset, seed and sizes as their source).
 fn true_camera() -> (f32, f64) {

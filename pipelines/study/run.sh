@@ -112,8 +112,8 @@ header() {
 ablation() { # PREFIX [KEY=VALUE...]: kpt, kpt+seg, kpt+seg+motion under the same settings
   local p=$1
   shift
-  variant "${p}_kpt" SEG=0 MOTION=0 "$@"
-  variant "${p}_kpt_seg" MOTION=0 "$@"
+  variant "${p}_kpt" "$@" SEG=0 MOTION=0
+  variant "${p}_kpt_seg" "$@" MOTION=0
   variant "${p}_all" "$@"
 }
 

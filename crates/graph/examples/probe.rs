@@ -16,7 +16,10 @@ fn main() -> Result<()> {
     let p = mocap_graph::Pipeline::load(&file).map_err(|e| anyhow::anyhow!("{e}"))?;
     let kind = p.spec.nodes["data"].kind.clone();
     let NodeKind::SyntheticSequences(s) = &kind else { anyhow::bail!("data is not synthetic") };
-    let stream = sources::start(&kind, SourceOptions { seed: p.spec.seed, depth: 5.0, crop: 64 })?;
+    let stream = sources::start(
+        &kind,
+        SourceOptions { seed: p.spec.seed, depth: 5.0, crop: 64, model: None },
+    )?;
     let mut cfg = GeneratorConfig::preset(Preset::SurrealTest).without_noise();
     cfg.num_frames = s.frames;
     cfg.crop_size = s.crop as u32;

@@ -392,8 +392,10 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         NodeKind::SyntheticSequences(s) => s.crop as u32,
         _ => 128,
     };
-    let stream =
-        sources::start(&src_kind, SourceOptions { seed: p.spec.seed, depth: graph.depth, crop })?;
+    let stream = sources::start(
+        &src_kind,
+        SourceOptions { seed: p.spec.seed, depth: graph.depth, crop, model: Some(model.clone()) },
+    )?;
     let n_sequences = match &src_kind {
         NodeKind::SyntheticSequences(s) => s.sequences as u64,
         _ => 1,

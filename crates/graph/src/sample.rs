@@ -117,7 +117,7 @@ pub(crate) fn mat_mul(a: &Mat3<f32>, b: &Mat3<f32>) -> Mat3<f32> {
 }
 
 /// `m * x`.
-pub(crate) fn mat_vec(m: &Mat3<f32>, x: [f32; 3]) -> [f32; 3] {
+pub fn mat_vec(m: &Mat3<f32>, x: [f32; 3]) -> [f32; 3] {
     [
         m[0][0] * x[0] + m[0][1] * x[1] + m[0][2] * x[2],
         m[1][0] * x[0] + m[1][1] * x[1] + m[1][2] * x[2],
@@ -158,12 +158,28 @@ pub fn paper_params(t: &WorldTruth<'_>, crop: &Crop, depth: f32) -> (Params, Vec
         .map(|w| mat_vec(&t.cam_rotation, [w[0] - w0[0], w[1] - w0[1], w[2] - w0[2]]))
         .map(|d| [d[0] + rj0[0], d[1] + rj0[1], d[2] + rj0[2]])
         .collect();
+    let (focal, trans) = fit_focal_translation(&joints_cam, t.joints2d, crop, depth);
+    let params =
+        Params { pose: t.pose[3..72].to_vec(), betas: t.betas.to_vec(), angles, trans, focal };
+    (params, joints_cam)
+}
+
+/// The focal length (crop pixels) and translation `(tx, ty)` of the paper's camera at the fixed
+/// `depth` that best project `joints_cam` (`R X_j`: the root-identity body's joints in the
+/// camera's orientation) onto `joints2d` (full-image pixels): the linear least-squares fit of
+/// the module docs.
+pub fn fit_focal_translation(
+    joints_cam: &[[f32; 3]],
+    joints2d: &[[f32; 2]],
+    crop: &Crop,
+    depth: f32,
+) -> (f32, [f32; 2]) {
     // Least squares in (a, b, c) = (f, f tx, f ty):
     // (u - cx) z = a X + b, (v - cy) z = a Y + c, with z = Z + D.
     let cc = 0.5 * (crop.size as f32 - 1.0);
     let (mut sxx, mut sx, mut n) = (0.0f64, 0.0f64, 0.0f64);
     let (mut sxu, mut su, mut sv, mut sy) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    for (x, p) in joints_cam.iter().zip(t.joints2d) {
+    for (x, p) in joints_cam.iter().zip(joints2d) {
         let q = crop.full_to_crop(*p);
         let z = f64::from(x[2] + depth);
         let (u, v) = (f64::from(q[0] - cc) * z, f64::from(q[1] - cc) * z);
@@ -183,14 +199,7 @@ pub fn paper_params(t: &WorldTruth<'_>, crop: &Crop, depth: f32) -> (Params, Vec
     let b = (su - sx * a) / n.max(1.0);
     let c = (sv - sy * a) / n.max(1.0);
     let focal = a.max(1.0);
-    let params = Params {
-        pose: t.pose[3..72].to_vec(),
-        betas: t.betas.to_vec(),
-        angles,
-        trans: [(b / focal) as f32, (c / focal) as f32],
-        focal: focal as f32,
-    };
-    (params, joints_cam)
+    (focal as f32, [(b / focal) as f32, (c / focal) as f32])
 }
 
 /// Maps world-frame points into the camera's orientation with the same origin as

@@ -2,8 +2,8 @@
 //! runner over a bounded crossbeam channel, so data preparation runs ahead of the compute.
 
 use crate::sample::{
-    network_input, paper_params, world_to_cam_orientation, FrameTruth, Sample, SequenceSamples,
-    WorldTruth,
+    fit_focal_translation, mat_vec, network_input, paper_params, world_to_cam_orientation,
+    FrameTruth, Sample, SequenceSamples, WorldTruth,
 };
 use crate::schema::{Evidence, NodeKind, SyntheticPreset};
 use anyhow::{anyhow, Context, Result};
@@ -30,6 +30,9 @@ pub struct SourceOptions {
     pub depth: f32,
     /// Side of the network input (the crop size).
     pub crop: u32,
+    /// The body model of the pipeline (the ground truth of loaded clips is posed with it);
+    /// the built-in model when `None`.
+    pub model: Option<BodyModel>,
 }
 
 /// Starts the producer thread of a source node.
@@ -84,12 +87,14 @@ pub fn start(kind: &NodeKind, opts: SourceOptions) -> Result<SequenceStream> {
             let clips = surreal_clips(&s.root)?;
             let max = s.max_frames;
             let size = opts.crop;
+            let depth = opts.depth;
+            let model = opts.model.clone().unwrap_or_else(BodyModel::builtin);
             std::thread::Builder::new()
                 .name("source".into())
                 .spawn(move || {
                     for (i, info) in clips.iter().enumerate() {
                         let _span = tracing::info_span!("source", clip = i).entered();
-                        let r = from_surreal(info, i, max, size);
+                        let r = from_surreal(info, i, max, size, &model, depth);
                         if tx.send(r).is_err() {
                             return;
                         }
@@ -197,13 +202,19 @@ fn surreal_clips(root: &std::path::Path) -> Result<Vec<PathBuf>> {
     Ok(v)
 }
 
-/// A SURREAL clip's evidence (frames, joints as keypoints, masks from the part labels, flow).
-/// Its ground truth is not converted to the paper's parameters yet: no metrics.
+/// A SURREAL clip's evidence (frames, joints as keypoints, masks from the part labels, flow),
+/// all on the left-right flipped frame (see `mocap_data::surreal`), and its ground truth: the
+/// clip's pose and shape posed with `model`, in the orientation of the camera
+/// `mocap_camera::surreal_ground_truth` gives for the flipped frame, with the paper's focal
+/// length and translation at the fixed `depth` fitted to that camera's projection of the joints
+/// ([`crate::sample::fit_focal_translation`]).
 fn from_surreal(
     info: &std::path::Path,
     index: usize,
     max: Option<usize>,
     size: u32,
+    model: &BodyModel,
+    depth: f32,
 ) -> Result<SequenceSamples> {
     let clip = mocap_data::surreal::SurrealClip::open(info)?;
     let n = max.map_or(clip.num_frames(), |m| m.min(clip.num_frames()));
@@ -216,7 +227,38 @@ fn from_surreal(
         let flow = if t + 1 < n { f.flow } else { None };
         disk.push((rgb, f.keypoints, f.mask, flow));
     }
-    from_disk(clip.name.clone(), index, disk, size)
+    let mut seq = from_disk(clip.name.clone(), index, disk, size)?;
+    let mut ws = mocap_smpl::Workspace::new();
+    for (t, sample) in seq.frames.iter_mut().enumerate() {
+        let gt = clip.info.ground_truth(t, model)?;
+        let mut betas = clip.info.shape[t].clone();
+        betas.resize(model.num_betas(), 0.0);
+        let out = model
+            .forward(
+                &mocap_smpl::ForwardInput::new(1, &betas, mocap_smpl::Pose::Body(&gt.body_pose)),
+                &mut ws,
+            )
+            .with_context(|| format!("{}: frame {t}: posing the ground truth", info.display()))?;
+        let to3 = |v: &[f32]| -> Vec<[f32; 3]> {
+            v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+        };
+        let (x_v, x_j) = (to3(out.vertices), to3(out.joints));
+        let x_j = &x_j[..x_j.len().min(mocap_types::NUM_JOINTS)];
+        let joints2d = gt.camera.project(x_j);
+        let r = mocap_camera::euler_to_matrix(gt.camera.params.angles);
+        let joints: Vec<[f32; 3]> = x_j.iter().map(|&x| mat_vec(&r, x)).collect();
+        let vertices: Vec<[f32; 3]> = x_v.iter().map(|&x| mat_vec(&r, x)).collect();
+        let (focal, trans) = fit_focal_translation(&joints, &joints2d, &sample.crop, depth);
+        let params = crate::sample::Params {
+            pose: gt.body_pose.to_vec(),
+            betas: betas.iter().copied().chain(std::iter::repeat(0.0)).take(10).collect(),
+            angles: gt.camera.params.angles,
+            trans,
+            focal,
+        };
+        sample.truth = Some(FrameTruth { params, joints, vertices: Some(vertices) });
+    }
+    Ok(seq)
 }
 
 fn from_disk(
@@ -268,5 +310,63 @@ pub fn describe(kind: &NodeKind) -> String {
         NodeKind::VideoFolder(v) => PathBuf::from(&v.root).display().to_string(),
         NodeKind::SurrealClips(s) => s.root.display().to_string(),
         _ => String::new(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nodes::CameraNode;
+    use crate::schema::{CameraSettings, Projection};
+
+    /// The SURREAL fixture's ground truth, converted to the paper's parameters at the fixed
+    /// depth, projects like SURREAL's own camera: the root onto the clip's root keypoint, every
+    /// joint onto the exact camera's projection (to the fixed depth's approximation).
+    #[test]
+    fn surreal_ground_truth_projects_like_the_clip_camera() {
+        let info = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../data/tests/data/surreal/run0_c0001_info.mat");
+        let model = BodyModel::builtin();
+        let seq = from_surreal(&info, 0, None, 64, &model, 5.0).unwrap();
+        let clip = mocap_data::surreal::SurrealClip::open(&info).unwrap();
+        let cam =
+            CameraNode::new(&CameraSettings { projection: Projection::FixedDepth(5.0) }).unwrap();
+        let mut ws = mocap_smpl::Workspace::new();
+        assert_eq!(seq.frames.len(), 3);
+        for (t, s) in seq.frames.iter().enumerate() {
+            let truth = s.truth.as_ref().unwrap();
+            assert_eq!(truth.joints.len(), 24);
+            let p = &truth.params;
+            let out = model
+                .forward(
+                    &mocap_smpl::ForwardInput::new(1, &p.betas, mocap_smpl::Pose::Body(&p.pose)),
+                    &mut ws,
+                )
+                .unwrap();
+            let x: Vec<[f32; 3]> = out.joints.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+            let ours = cam.camera(p, s).project(&x[..24]);
+            let exact = clip.info.ground_truth(t, &model).unwrap().camera.project(&x[..24]);
+            let d: Vec<f32> =
+                ours.iter().zip(&exact).map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1])).collect();
+            let (mean, worst) =
+                (d.iter().sum::<f32>() / 24.0, d.iter().fold(0.0f32, |m, &v| m.max(v)));
+            // The paper's crop camera (principal point at the crop centre, fixed depth) is exact
+            // only for a flat body at depth D; the fixture's pose is strongly foreshortened and
+            // its crop (around the hand-made joints2D skeleton, not the posed body) is far from
+            // the image centre, so a few pixels remain. A wrong rotation, flip or scale would be
+            // tens of pixels off.
+            assert!(
+                mean < 4.0 && worst < 10.0,
+                "frame {t}: {mean} / {worst} px from the SURREAL camera"
+            );
+            // The root sits on the clip's root keypoint (joints2D, flipped frame), up to the
+            // shaped and template root joints' difference (millimetres: a fraction of a pixel).
+            let k = s.keypoints.points()[0];
+            assert!((exact[0][0] - k[0]).hypot(exact[0][1] - k[1]) < 0.5, "{:?} {k:?}", exact[0]);
+            // The camera's orientation: the metrics' joints are R X.
+            let r = mocap_camera::euler_to_matrix(p.angles);
+            let j = mat_vec(&r, x[7]);
+            assert!((0..3).all(|k| (j[k] - truth.joints[7][k]).abs() < 1e-5));
+        }
     }
 }
