@@ -2,6 +2,10 @@
 //! benchmark body, one frame, on the calling thread; checks that the visible sets agree.
 //!
 //! `cargo run --release -p mocap-visibility --example traversal_ab -- [ROUNDS]`
+//!
+//! `QUALITY_AB=1`: build time and packet trace time per build quality instead;
+//! `AUTO_PROBE=1`: frame-by-frame update (default policy) + rays through the motion, with the
+//! SAH cost and the rebuild count. `MOCAP_VIS_SIMD=0|1` caps the kernels' instruction set.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
@@ -15,6 +19,25 @@ use mocap_visibility::{simd_name, MeshBvh, Traversal, UpdatePolicy, DEFAULT_EPS}
 fn main() {
     let rounds: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(15);
     let scene = body_scene::body_scene(16);
+    if std::env::var("AUTO_PROBE").is_ok() {
+        // Frame by frame with the default policy through the cyclic motion: rebuilds, costs.
+        let mut seq = MeshBvh::build(&scene.frames[0], &scene.faces).unwrap();
+        let mut vis = vec![false; scene.faces.len()];
+        let mut ts = Vec::new();
+        for i in 1..=64 {
+            let k = i % scene.frames.len();
+            let t = Instant::now();
+            seq.update(&scene.frames[k], UpdatePolicy::default()).unwrap();
+            let t1 = t.elapsed().as_secs_f64() * 1e3;
+            seq.facet_visibility(DEFAULT_EPS, &mut vis).unwrap();
+            ts.push((k, t1, t.elapsed().as_secs_f64() * 1e3, seq.cost()));
+        }
+        for (k, a, b, c) in &ts[..20] {
+            println!("frame {k}: update {a:.3} ms, update + rays {b:.3} ms, cost {c:.2}");
+        }
+        println!("(rebuilds, refits) = {:?}", seq.counts());
+        return;
+    }
     if std::env::var("QUALITY_AB").is_ok() {
         quality_ab(&scene, rounds);
         return;
