@@ -19,8 +19,11 @@ use rayon::prelude::*;
 const MR: usize = 4;
 /// Rows of `w` (output columns) per register tile.
 const NR: usize = 6;
-/// k-block length (a `NR x KC` weight tile is 24 KB).
-const KC: usize = 1024;
+/// k-block length (a `NR x KC` weight tile is 12 KB, a 16-row block of `a` 32 KB).
+const KC: usize = 512;
+/// Partial sums kept per output between k-blocks (one AVX-512 register's lanes), reduced once
+/// per output at the end instead of once per k-block.
+const LANES: usize = 16;
 
 /// A raw output pointer shared by tasks that write disjoint columns.
 #[derive(Clone, Copy)]
@@ -39,6 +42,7 @@ struct Operands<'a> {
     lda: usize,
     w: &'a [f32],
     ldw: usize,
+    kc: usize,
 }
 
 /// `y[r * ldy + c] = [y +] sum_k a[r * lda + k] * w[c * ldw + k]` for `r < m`, `c < n`.
@@ -57,6 +61,24 @@ pub(crate) fn gemm_nt(
     ldy: usize,
     accumulate: bool,
 ) {
+    gemm_nt_kc(m, n, k, a, lda, w, ldw, y, ldy, accumulate, KC)
+}
+
+/// [`gemm_nt`] with a given k-block length (for tuning).
+#[allow(clippy::too_many_arguments)]
+fn gemm_nt_kc(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[f32],
+    lda: usize,
+    w: &[f32],
+    ldw: usize,
+    y: &mut [f32],
+    ldy: usize,
+    accumulate: bool,
+    kc: usize,
+) {
     if m == 0 || n == 0 {
         return;
     }
@@ -64,7 +86,7 @@ pub(crate) fn gemm_nt(
     assert!(a.len() >= (m - 1) * lda + k, "gemm_nt: a too short");
     assert!(w.len() >= (n - 1) * ldw + k, "gemm_nt: w too short");
     assert!(y.len() >= (m - 1) * ldy + n, "gemm_nt: y too short");
-    let ops = Operands { m, k, a, lda, w, ldw };
+    let ops = Operands { m, k, a, lda, w, ldw, kc: kc.max(16) };
     let out = OutPtr(y.as_mut_ptr());
     let threads = rayon::current_num_threads().max(1);
     // Column chunks: several per thread for balance, a multiple of NR.
@@ -88,20 +110,21 @@ pub(crate) fn gemm_nt(
 /// `out` points at a buffer where `r * ldy + c` is in bounds for `r < m`, `c < c1`, and no other
 /// thread touches those elements during the call.
 unsafe fn columns(ops: &Operands<'_>, c0: usize, c1: usize, out: OutPtr, ldy: usize, acc: bool) {
-    let Operands { m, k, a, lda, w, ldw } = *ops;
-    let mut tile = vec![0.0f32; m * NR];
+    let Operands { m, k, a, lda, w, ldw, kc: kblock } = *ops;
+    let mut tile = vec![0.0f32; m * NR * LANES];
     let mut c = c0;
     while c < c1 {
         let nr = if c1 - c >= NR { NR } else { 1 };
         tile.fill(0.0);
         let mut k0 = 0;
         while k0 < k {
-            let kc = KC.min(k - k0);
+            let kc = kblock.min(k - k0);
             let wt = &w[c * ldw + k0..];
             let mut r0 = 0;
             while r0 < m {
                 let mr = MR.min(m - r0);
-                micro(mr, nr, kc, &a[r0 * lda + k0..], lda, wt, ldw, &mut tile[r0 * NR..]);
+                let t = &mut tile[r0 * NR * LANES..];
+                micro(mr, nr, kc, &a[r0 * lda + k0..], lda, wt, ldw, t);
                 r0 += mr;
             }
             k0 += kc;
@@ -110,7 +133,7 @@ unsafe fn columns(ops: &Operands<'_>, c0: usize, c1: usize, out: OutPtr, ldy: us
             for j in 0..nr {
                 // SAFETY: r < m and c + j < c1, in bounds and owned by this task (contract).
                 let dst = unsafe { &mut *out.0.add(r * ldy + c + j) };
-                let v = tile[r * NR + j];
+                let v: f32 = tile[(r * NR + j) * LANES..][..LANES].iter().sum();
                 *dst = if acc { *dst + v } else { v };
             }
         }
@@ -118,8 +141,9 @@ unsafe fn columns(ops: &Operands<'_>, c0: usize, c1: usize, out: OutPtr, ldy: us
     }
 }
 
-/// Adds `sum_k a[i * lda + k] * w[j * ldw + k]` (k < kc) into `out[i * NR + j]` for `i < mr`,
-/// `j < nr`, with the fastest kernel the CPU supports.
+/// Adds `sum_k a[i * lda + k] * w[j * ldw + k]` (k < kc), as partial sums spread over the
+/// `LANES` values at `out[(i * NR + j) * LANES..]`, for `i < mr`, `j < nr`, with the fastest
+/// kernel the CPU supports.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn micro(
@@ -134,7 +158,7 @@ fn micro(
 ) {
     debug_assert!(mr <= MR && nr <= NR);
     assert!(a.len() >= (mr - 1) * lda + kc && w.len() >= (nr - 1) * ldw + kc);
-    assert!(out.len() >= (mr - 1) * NR + nr);
+    assert!(out.len() >= ((mr - 1) * NR + nr) * LANES);
     macro_rules! by_shape {
         ($f:ident) => {
             match (mr, nr) {
@@ -179,7 +203,7 @@ fn has_avx2_fma() -> bool {
 ///
 /// # Safety
 /// The CPU supports AVX-512F; `a` holds rows `0..R` of length `kc` at stride `lda`, `w` rows
-/// `0..C` at stride `ldw`, `out` elements `i * NR + j`.
+/// `0..C` at stride `ldw`, `out` elements `(i * NR + j) * LANES..` (`LANES` = 16 each).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn micro_avx512<const R: usize, const C: usize>(
@@ -228,7 +252,12 @@ unsafe fn micro_avx512<const R: usize, const C: usize>(
     }
     for (i, row) in acc.iter().enumerate() {
         for (j, s) in row.iter().enumerate() {
-            out[i * NR + j] += _mm512_reduce_add_ps(*s);
+            let o = &mut out[(i * NR + j) * LANES..][..LANES];
+            // SAFETY: `o` holds exactly 16 floats.
+            unsafe {
+                let p = o.as_mut_ptr();
+                _mm512_storeu_ps(p, _mm512_add_ps(_mm512_loadu_ps(p), *s));
+            }
         }
     }
 }
@@ -299,7 +328,7 @@ fn micro_portable<const R: usize, const C: usize, const FMA: bool>(
             for kk in full * L..kc {
                 t += arows[i][kk] * wrows[j][kk];
             }
-            out[i * NR + j] += t;
+            out[(i * NR + j) * LANES] += t;
         }
     }
 }
@@ -379,15 +408,43 @@ mod tests {
         let w: Vec<f32> = (0..NR * ldw).map(|_| rng.gen_range(-1.0..1.0)).collect();
         let r = naive(MR, NR, kc, &a, lda, &w, ldw);
         for fma in [false, true] {
-            let mut out = vec![0.0f32; MR * NR];
+            let mut out = vec![0.0f32; MR * NR * LANES];
             if fma {
                 micro_portable::<MR, NR, true>(kc, &a, lda, &w, ldw, &mut out);
             } else {
                 micro_portable::<MR, NR, false>(kc, &a, lda, &w, ldw, &mut out);
             }
-            for (g, want) in out.iter().zip(&r) {
-                assert!((*g as f64 - want).abs() < 1e-5, "{g} vs {want}");
+            for (g, want) in out.chunks(LANES).zip(&r) {
+                let g: f32 = g.iter().sum();
+                assert!((g as f64 - want).abs() < 1e-5, "{g} vs {want}");
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    /// Interleaved A/B of k-block lengths on the late `paper` shapes at batch 1 (measured on a
+    /// loaded machine, single thread, minimum of 40: 256..2048 within 3 %; a software prefetch
+    /// of the weight rows 0.5-2 KB ahead was tried and gained nothing):
+    /// `cargo test --release -p mocap-net --lib kc_timings -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "timing printout, not a check"]
+    fn kc_timings() {
+        for (m, n, k) in [(16usize, 1024usize, 12800usize), (16, 1024, 9216), (64, 512, 6400)] {
+            let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 * 0.1).collect();
+            let w: Vec<f32> = (0..n * k).map(|i| (i % 5) as f32 * 0.01).collect();
+            let mut y = vec![0.0; m * n];
+            let kcs = [256usize, 512, 1024, 2048];
+            let mut best = [f64::MAX; 4];
+            for _ in 0..40 {
+                for (b, &kc) in best.iter_mut().zip(&kcs) {
+                    let t0 = std::time::Instant::now();
+                    super::gemm_nt_kc(m, n, k, &a, k, &w, k, &mut y, n, false, kc);
+                    *b = b.min(t0.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            println!("m {m} n {n} k {k}: kc {kcs:?} -> min ms {best:.2?}");
         }
     }
 }
