@@ -400,3 +400,48 @@ fn a_known_focal_camera_reads_the_focal_output_as_depth_end_to_end() {
         "the .npz does not hold focal_length = {focal} for every frame"
     );
 }
+
+#[test]
+fn masking_the_flow_lowers_the_motion_floor_of_the_ground_truth() {
+    // At the silhouette the flow sample mixes the person's motion with the background's: the
+    // ground truth's motion loss is lower when those vertices are left out.
+    let dir = temp_dir("motion-mask");
+    let masked = MOTION
+        .replace(r#""visible": "vis.visible""#, r#""visible": "vis.visible", "mask": "data.mask""#);
+    let plain = run(&pipeline(TRUTH, MOTION, "Evaluate"), &dir, "plain");
+    let inside = run(&pipeline(TRUTH, &masked, "Evaluate"), &dir, "masked");
+    let (a, b) = (plain.losses[0].1, inside.losses[0].1);
+    assert!(b < 0.8 * a && b > 0.0, "motion loss of the truth: {a} px, flow masked {b} px");
+}
+
+#[test]
+fn diagnostics_record_each_loss_gradient_and_its_direction() {
+    let dir = temp_dir("diagnose");
+    let free = r#""net": (kind: FreeParameters(init: GtRotationTranslation), inputs: { "gt": "data.gt" }),"#;
+    let file = dir.join("diag.ron");
+    std::fs::write(
+        &file,
+        pipeline(free, &format!("{KPT}\n{SEG}"), "Optimize(iterations: 5, learning_rate: 0.01)"),
+    )
+    .unwrap();
+    let p = Pipeline::load(&file).unwrap();
+    let opts = RunOptions { diagnose: true, ..RunOptions::default() };
+    run_pipeline(&p, &dir.join("diag"), &opts).unwrap();
+    let d: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("diag/diagnostics.json")).unwrap())
+            .unwrap();
+    let d = d.as_array().unwrap();
+    // First, middle and last iteration, one record per loss.
+    assert_eq!(d.len(), 6, "{d:?}");
+    assert!(dir.join("diag/diagnostics.md").exists());
+    for r in d {
+        let norm = &r["grad_norm"][5];
+        assert_eq!(norm[0], "all");
+        assert!(norm[1].as_f64().unwrap() > 0.0, "{r}");
+        // From the zero pose, the keypoints pull the pose towards the truth.
+        if r["loss"] == "kpt" && r["iteration"] == 0 {
+            let cos = r["cos_to_truth"][0][1].as_f64().unwrap();
+            assert!(cos > 0.0, "keypoint descent against the truth: {r}");
+        }
+    }
+}
