@@ -223,21 +223,18 @@ pub(crate) fn conv_forward(g: &ConvGeom, x: &[f32], w: &[f32], col: &mut [f32], 
 /// 64 and 1.5-3x slower from 256 rows).
 pub(crate) const STREAMING_MAX_ROWS: usize = 64;
 
-/// Convolution backward. Writes (`dw.1 == false`) or adds (`true`) the weight gradient into
-/// `dw.0` and adds the input gradient (when given) into `dx`. `col` and `dcol` are scratch of at
-/// least `out_rows * kkc` each.
-#[allow(clippy::too_many_arguments)]
+/// Convolution backward from the forward's patches `col` (`im2col` of the input). Writes
+/// (`dw.1 == false`) or adds (`true`) the weight gradient into `dw.0` and adds the input
+/// gradient (when given) into `dx`. `dcol` is scratch of at least `out_rows * kkc`.
 pub(crate) fn conv_backward(
     g: &ConvGeom,
-    x: &[f32],
+    col: &[f32],
     w: &[f32],
     dy: &[f32],
     dw: (&mut [f32], bool),
     dx: Option<&mut [f32]>,
-    col: &mut [f32],
     dcol: &mut [f32],
 ) {
-    im2col(g, x, col);
     let (r, kkc, co) = (g.out_rows(), g.kkc(), g.co);
     // dW (co x kkc) [+]= dY^T (co x r) * col (r x kkc)
     gemm_f32(co, kkc, r, dw.0, (kkc, 1), dw.1, dy, (1, co), col, (kkc, 1));
@@ -554,11 +551,12 @@ pub(crate) fn adam_update(
         .zip(g.par_chunks(CH))
         .zip(m.par_chunks_mut(CH).zip(v.par_chunks_mut(CH)))
         .for_each(|((p, g), (m, v))| {
-            for i in 0..p.len() {
-                let gi = g[i] + weight_decay * p[i];
-                m[i] = b1 * m[i] + (1.0 - b1) * gi;
-                v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
-                p[i] -= step * m[i] / (v[i].sqrt() / bc2s + eps);
+            // Zipped iterators (no index bounds checks), so the loop vectorises.
+            for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                let gi = *g + weight_decay * *p;
+                *m = b1 * *m + (1.0 - b1) * gi;
+                *v = b2 * *v + (1.0 - b2) * gi * gi;
+                *p -= step * *m / (v.sqrt() / bc2s + eps);
             }
         });
 }

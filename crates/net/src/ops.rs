@@ -232,9 +232,10 @@ pub(crate) fn conv2d<T: Tape<f32, Cpu>, S: Shape>(
     let mut col = pool.take(g.out_rows() * g.kkc());
     let mut y = vec![0.0f32; g.out_len()];
     kernels::conv_forward(&g, &xv, &w.value, &mut col, &mut y);
-    pool.give(col);
+    pool.give(xv);
     let out = x.device().try_tensor_from_vec(y, (b, g.ho(), g.wo(), co))?;
     if T::OWNS_TAPE {
+        // The backward reuses the forward's patches (`col`) instead of recomputing them.
         let (x_g, out_g) = (x.ghost(), out.ghost());
         let (wv, w_grad) = (w.value.clone(), w.grad.clone());
         let pool = pool.clone();
@@ -242,28 +243,25 @@ pub(crate) fn conv2d<T: Tape<f32, Cpu>, S: Shape>(
             let gy = take_grad!(grads, out_g);
             let mut gw = lock(&w_grad);
             let gw = &mut *gw;
-            let mut col = pool.take(g.out_rows() * g.kkc());
             let mut dcol = if input_grad { pool.take(g.out_rows() * g.kkc()) } else { Vec::new() };
             let gx = if input_grad { Some(grads.get_or_alloc_mut(&x_g)?) } else { None };
             kernels::conv_backward(
                 &g,
-                &xv,
+                &col,
                 &wv,
                 &gy,
                 (&mut gw.data, gw.valid),
                 gx.map(|v| &mut v[..]),
-                &mut col,
                 &mut dcol,
             );
             gw.valid = true;
             restore_grad!(grads, out_g, gy);
-            pool.give(col);
             pool.give(dcol);
-            pool.give(xv);
+            pool.give(col);
             Ok(())
         });
     } else {
-        pool.give(xv);
+        pool.give(col);
     }
     Ok(out.put_tape(tape))
 }
