@@ -654,6 +654,26 @@ pub(crate) mod reference {
 }
 
 #[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bn_lrelu_inplace_matches_out_of_place() {
+        let (rows, c) = (37, 70);
+        let x: Vec<f32> = (0..rows * c).map(|i| ((i * 37) % 101) as f32 / 50.0 - 1.0).collect();
+        let stat = |k: usize| -> Vec<f32> { (0..c).map(|j| ((j * k) % 13) as f32 / 7.0).collect() };
+        let (mean, gamma, beta) = (stat(3), stat(5), stat(11));
+        let inv: Vec<f32> = stat(7).iter().map(|v| 1.0 / (v + 0.5)).collect();
+        let mut y = vec![0.0; rows * c];
+        bn_lrelu_forward(rows, c, &x, &mean, &inv, &gamma, &beta, 0.05, &mut y);
+        let mut z = x.clone();
+        bn_lrelu_inplace(rows, c, &mut z, &mean, &inv, &gamma, &beta, 0.05);
+        assert_eq!(y, z);
+        assert!(y.iter().any(|v| *v < 0.0) && y.iter().any(|v| *v > 0.0));
+    }
+}
+
+#[cfg(test)]
 mod timing {
     use super::*;
 

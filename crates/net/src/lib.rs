@@ -10,8 +10,10 @@
 //! dfdx 0.13 has no convolution on stable Rust; this crate adds conv2d (im2col + AVX-512 GEMM),
 //! a fused BatchNorm + LeakyReLU and a dense layer as ops on dfdx's gradient tape
 //! (`Tape::add_backward_op`, `split_tape` / `put_tape`, `ghost()`,
-//! `Gradients::get_or_alloc_mut`). Activations are NHWC internally; images are given planar
-//! (channels x height x width per sample).
+//! `Gradients::get_or_alloc_mut`). Products with few rows (the late layers at batch 1, the
+//! dense layers at small batch) use a weight-streaming kernel that does not pack the weights;
+//! inference runs the same kernels on plain buffers, without the tape. Activations are NHWC
+//! internally; images are given planar (channels x height x width per sample).
 //!
 //! Steps: [`Regressor::supervised_step`] (targets, weighted squared error, Adam);
 //! [`Regressor::forward_train`] + [`Regressor::apply_gradients`] for gradients that arrive from

@@ -5,10 +5,11 @@
 //! through `Gradients::get_or_alloc_mut` on `ghost()`s, and the parameter gradients into the
 //! parameters' own persistent buffers ([`GradBuf`]).
 //!
-//! dfdx 0.13 has no public borrow of a tensor's data, so each parameter keeps a shared snapshot
-//! of its values (`Param::value`) beside its dfdx tensor; both are written together by
-//! [`Param::set`]. Kernels read the snapshot, so the 190 MB of `paper` weights are not copied per
-//! forward.
+//! dfdx 0.13 has no public borrow of a tensor's data, so parameters are not dfdx tensors: each
+//! keeps its values in a shared snapshot (`Param::value`, read by the kernels and the backward
+//! closures, so the 190 MB of `paper` weights are never copied per step) and its gradient in a
+//! persistent buffer that the optimiser consumes (no per-step allocation and zeroing of 190 MB
+//! of gradients). Activations and their gradients live on dfdx's tape.
 
 use std::sync::{Arc, Mutex};
 
@@ -552,6 +553,8 @@ mod tests {
             (1usize, 37usize, 20usize, Some(0.05f32), 21u64),
             (5, 70, 90, None, 22),
             (8, 40, 33, Some(0.1), 23),
+            // Above the streaming kernel's row limit: the packing GEMM path.
+            (crate::kernels::STREAMING_MAX_ROWS + 6, 20, 9, Some(0.05), 24),
         ] {
             let dev = Cpu::default();
             let pool = Arc::new(Pool::default());
