@@ -139,29 +139,39 @@ section() {
       ablation base ;;
     iters) header "300 steps"
       ablation it300 ITERS=300 ;;
-    lr) header "Learning rate"
-      ablation lr3e-4 LR=3e-4
-      ablation lr3e-5 LR=3e-5 ITERS=300 ;;
+    lr) header "Learning rate 3e-4"
+      ablation lr3e-4 LR=3e-4 ;;
     bn) header "BatchNorm with batch statistics"
       ablation bnbatch BN=Batch ;;
-    weights) header "Loss weights"
-      ablation w_ev SEG=10.0 MOTION=0.5
-      ablation w_small SEG=2.0 MOTION=0.5
-      ablation w_large SEG=100.0 MOTION=50.0 ;;
+    weights) header "Loss weights (kpt alone is base_kpt)"
+      variant w_ev_kpt_seg SEG=10.0 MOTION=0
+      variant w_ev_all SEG=10.0 MOTION=0.5
+      variant w_small_all SEG=2.0 MOTION=0.5
+      variant w_large_all SEG=100.0 MOTION=50.0 ;;
     vis) header "Visibility and masking"
-      ablation segvis SEG_OPTS=", visible_only: true"
-      ablation motionmask MOTION_MASK=1
-      ablation motionmask_nofg MOTION_MASK=1 MOTION_OPTS=", flow_gradient: false" ;;
+      variant segvis_kpt_seg MOTION=0 SEG_OPTS=", visible_only: true"
+      variant motionmask_all MOTION_MASK=1
+      variant w_ev_mask_all SEG=10.0 MOTION=0.5 MOTION_MASK=1 ;;
     detector) header "Detector-like evidence"
-      ablation det EVID=Detector ;;
-    seqs) header "12 sequences"
-      ablation seq12 SEQS=12 ;;
+      variant det_kpt EVID=Detector SEG=0 MOTION=0
+      variant det_wev_kpt_seg EVID=Detector SEG=10.0 MOTION=0
+      variant det_wsmall_kpt_seg EVID=Detector SEG=2.0 MOTION=0
+      variant det_wev_kpt_motion EVID=Detector SEG=0 MOTION=0.5 MOTION_MASK=1
+      variant det_wev_all EVID=Detector SEG=10.0 MOTION=0.5 MOTION_MASK=1
+      variant det_wsmall_all EVID=Detector SEG=2.0 MOTION=0.5 MOTION_MASK=1 ;;
+    proposal) header "300 steps, segmentation 10, motion 0.5 (kpt alone is it300_kpt)"
+      variant it300_wev_kpt_seg ITERS=300 SEG=10.0 MOTION=0
+      variant it300_wev_all ITERS=300 SEG=10.0 MOTION=0.5 ;;
+    seqs) header "The proposal on 8 sequences"
+      variant seq8_it300_wev_kpt SEQS=8 ITERS=300 SEG=0 MOTION=0
+      variant seq8_it300_wev_kpt_seg SEQS=8 ITERS=300 SEG=10.0 MOTION=0
+      variant seq8_it300_wev_all SEQS=8 ITERS=300 SEG=10.0 MOTION=0.5 ;;
     *) echo "unknown section $1" >&2; exit 2 ;;
   esac
 }
 
 SECTIONS=("$@")
 if [ ${#SECTIONS[@]} -eq 0 ]; then
-  SECTIONS=(floor limit alone base iters lr bn weights vis detector seqs)
+  SECTIONS=(floor limit alone base iters lr bn weights vis detector proposal seqs)
 fi
 for s in "${SECTIONS[@]}"; do section "$s"; done
