@@ -236,14 +236,107 @@ pub(crate) fn conv_backward(
     dcol: &mut [f32],
 ) {
     let (r, kkc, co) = (g.out_rows(), g.kkc(), g.co);
-    // dW (co x kkc) [+]= dY^T (co x r) * col (r x kkc)
-    gemm_f32(co, kkc, r, dw.0, (kkc, 1), dw.1, dy, (1, co), col, (kkc, 1));
+    conv_dw(g, col, dy, dw);
     if let Some(dx) = dx {
         // dcol (r x kkc) = dY (r x co) * W (co x kkc)
         gemm_f32(r, kkc, co, dcol, (kkc, 1), false, dy, (co, 1), w, (kkc, 1));
         col2im_add(g, dcol, dx);
     }
 }
+
+/// Weight gradient of a convolution: `dw.0 (co x kkc) [+]= dY^T (co x r) * col (r x kkc)`
+/// (accumulate when `dw.1`). When the product has many rows `r` (its depth) and a small output,
+/// one GEMM call would synchronise its threads once per depth block over a tiny output; instead
+/// the rows are split into one contiguous range per thread, each summed by a single-threaded
+/// GEMM into its own buffer (the first range straight into `dw.0`), and the partial sums are
+/// added afterwards (a different, fixed summation order over the rows).
+pub(crate) fn conv_dw(g: &ConvGeom, col: &[f32], dy: &[f32], dw: (&mut [f32], bool)) {
+    let (r, kkc, co) = (g.out_rows(), g.kkc(), g.co);
+    let nt = threads();
+    if nt < 2 || r < DW_SPLIT_MIN_ROWS || co * kkc > DW_SPLIT_MAX_OUT {
+        gemm_f32(co, kkc, r, dw.0, (kkc, 1), dw.1, dy, (1, co), col, (kkc, 1));
+    } else {
+        gemm_at_b_split(co, kkc, r, dw, dy, col, nt);
+    }
+}
+
+/// `dst.0 (m x n) [+]= a^T * b` (accumulate when `dst.1`) with `a` stored `k x m` and `b`
+/// stored `k x n`, the depth `k` split into `parts` contiguous ranges computed in parallel by
+/// single-threaded GEMMs (the first into `dst.0`, the others into fresh buffers), then summed.
+fn gemm_at_b_split(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: (&mut [f32], bool),
+    a: &[f32],
+    b: &[f32],
+    parts: usize,
+) {
+    let (first, acc) = dst;
+    let out = m * n;
+    let per = k.div_ceil(parts.max(1));
+    let mut rest: Vec<Vec<f32>> = (1..parts).map(|_| vec![0.0f32; out]).collect();
+    let one = |t: usize, d: &mut [f32], acc: bool| {
+        let (lo, hi) = ((t * per).min(k), ((t + 1) * per).min(k));
+        if lo == hi {
+            if !acc {
+                d.fill(0.0);
+            }
+            return;
+        }
+        gemm_single(m, n, hi - lo, d, acc, &a[lo * m..], &b[lo * n..]);
+    };
+    rayon::join(
+        || one(0, &mut first[..out], acc),
+        || rest.par_iter_mut().enumerate().for_each(|(t, p)| one(t + 1, p, false)),
+    );
+    const CH: usize = 1 << 14;
+    first[..out].par_chunks_mut(CH).enumerate().for_each(|(ch, d)| {
+        let (off, len) = (ch * CH, d.len());
+        for p in &rest {
+            for (d, v) in d.iter_mut().zip(&p[off..off + len]) {
+                *d += *v;
+            }
+        }
+    });
+}
+
+/// Single-threaded `dst (m x n) [+]= a^T * b` with `a` stored `k x m` and `b` stored `k x n`.
+fn gemm_single(m: usize, n: usize, k: usize, dst: &mut [f32], acc: bool, a: &[f32], b: &[f32]) {
+    let last = |rs: usize, cs: usize, rows: usize, cols: usize| (rows - 1) * rs + (cols - 1) * cs;
+    assert!(last(n, 1, m, n) < dst.len(), "gemm dst out of bounds");
+    assert!(last(1, m, m, k) < a.len(), "gemm lhs out of bounds");
+    assert!(last(n, 1, k, n) < b.len(), "gemm rhs out of bounds");
+    // SAFETY: the asserts bound every element reached; dst is a unique borrow.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            acc,
+            a.as_ptr(),
+            m as isize,
+            1,
+            b.as_ptr(),
+            1,
+            n as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// [`conv_dw`] splits its rows over the threads from this many rows.
+const DW_SPLIT_MIN_ROWS: usize = 4096;
+/// ... and up to this many weight elements (the size of each thread's partial sum).
+const DW_SPLIT_MAX_OUT: usize = 1 << 21;
 
 /// Dense layer forward: `y (b x o) = x (b x i) * w^T + bias`, then LeakyReLU when `slope` is
 /// given.
@@ -657,6 +750,51 @@ pub(crate) mod reference {
 mod tests {
     use super::*;
 
+    /// The depth-split `a^T b` (conv weight gradient) against a naive f64 product, writing and
+    /// accumulating, with uneven and empty ranges; and the conv_dw dispatch on a split shape.
+    #[test]
+    fn split_weight_gradient_matches_naive_product() {
+        let val = |i: usize, p: usize| ((i * p) % 23) as f32 / 11.0 - 1.0;
+        for (m, n, k, parts) in
+            [(5usize, 7usize, 300usize, 3usize), (4, 9, 2, 3), (3, 3, 1, 2), (6, 4, 97, 2)]
+        {
+            let a: Vec<f32> = (0..k * m).map(|i| val(i, 7)).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| val(i, 13)).collect();
+            let prior: Vec<f32> = (0..m * n).map(|i| val(i, 3)).collect();
+            let mut want = vec![0.0f64; m * n];
+            for kk in 0..k {
+                for i in 0..m {
+                    for j in 0..n {
+                        want[i * n + j] += a[kk * m + i] as f64 * b[kk * n + j] as f64;
+                    }
+                }
+            }
+            for acc in [false, true] {
+                let mut d = prior.clone();
+                gemm_at_b_split(m, n, k, (&mut d, acc), &a, &b, parts);
+                for (i, (got, w)) in d.iter().zip(&want).enumerate() {
+                    let w = if acc { w + prior[i] as f64 } else { *w };
+                    assert!(
+                        (*got as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
+                        "{m}x{n}x{k}/{parts} acc {acc} [{i}]: {got} vs {w}"
+                    );
+                }
+            }
+        }
+        // conv_dw on a shape above the split threshold equals one unsplit GEMM call.
+        let g = ConvGeom { batch: 1, h: 64, w: 64, ci: 2, co: 3, k: 3, s: 1 };
+        assert!(g.out_rows() >= DW_SPLIT_MIN_ROWS);
+        let col: Vec<f32> = (0..g.out_rows() * g.kkc()).map(|i| val(i, 5)).collect();
+        let dy: Vec<f32> = (0..g.out_len()).map(|i| val(i, 17)).collect();
+        let (mut d1, mut d2) = (vec![0.0; g.w_len()], vec![0.0; g.w_len()]);
+        conv_dw(&g, &col, &dy, (&mut d1, false));
+        let (r, kkc) = (g.out_rows(), g.kkc());
+        gemm_f32(g.co, kkc, r, &mut d2, (kkc, 1), false, &dy, (1, g.co), &col, (kkc, 1));
+        for (x, y) in d1.iter().zip(&d2) {
+            assert!((x - y).abs() <= 1e-3 * (1.0 + y.abs()), "{x} vs {y}");
+        }
+    }
+
     #[test]
     fn bn_lrelu_inplace_matches_out_of_place() {
         let (rows, c) = (37, 70);
@@ -742,6 +880,35 @@ mod timing {
         println!("   gemm_nt {nt:.2} ms, reading the weights (sum) {rd:.2} ms");
         total += ms;
         println!("total {total:.2} ms");
+    }
+
+    /// dW GEMM as one threaded call vs split over the rows (K) into one single-threaded call
+    /// per thread plus a sum: `cargo test --release -p mocap-net --lib dw_split_timings --
+    /// --ignored --nocapture`.
+    #[test]
+    #[ignore = "timing printout, not a check"]
+    fn dw_split_timings() {
+        let batch = 8;
+        let (mut h, mut ci) = (128usize, 3usize);
+        for co in [64usize, 128, 256, 512, 1024] {
+            for (k, s) in [(5usize, 2usize), (3, 1)] {
+                let g = ConvGeom { batch, h, w: h, ci, co, k, s };
+                let col: Vec<f32> =
+                    (0..g.out_rows() * g.kkc()).map(|i| (i % 7) as f32 * 0.1).collect();
+                let dy: Vec<f32> = (0..g.out_len()).map(|i| (i % 3) as f32 * 0.1 - 0.1).collect();
+                let mut dw = vec![0.0; g.w_len()];
+                let (r, kkc) = (g.out_rows(), g.kkc());
+                let one = min_ms(&mut || {
+                    gemm_f32(co, kkc, r, &mut dw, (kkc, 1), false, &dy, (1, co), &col, (kkc, 1))
+                });
+                let split = min_ms(&mut || conv_dw(&g, &col, &dy, (&mut dw, false)));
+                println!(
+                    "{h}x{h}x{ci} -> {co} k{k}: r {r} dW one call {one:.2} ms, split {split:.2} ms"
+                );
+                h = g.ho();
+                ci = co;
+            }
+        }
     }
 
     /// Times of the non-GEMM work of a `paper` training step at batch 8 (im2col, col2im,

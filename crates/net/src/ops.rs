@@ -494,6 +494,8 @@ mod tests {
         conv_case(ConvGeom { batch: 3, h: 2, w: 2, k: 3, s: 1, ci: 4, co: 2 }, 4);
         // Large enough that GEMM runs threaded.
         conv_case(ConvGeom { batch: 2, h: 16, w: 16, ci: 16, co: 32, k: 3, s: 1 }, 5);
+        // Enough output pixels that the weight gradient is split over the threads.
+        conv_case(ConvGeom { batch: 2, h: 64, w: 64, ci: 2, co: 3, k: 3, s: 1 }, 6);
     }
 
     fn bn_case(rows_b: usize, c: usize, batch: bool, seed: u64) {
