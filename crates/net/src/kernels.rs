@@ -22,12 +22,30 @@ fn gemm_f32(
     n: usize,
     k: usize,
     dst: &mut [f32],
+    dst_s: (usize, usize),
+    accumulate: bool,
+    lhs: &[f32],
+    lhs_s: (usize, usize),
+    rhs: &[f32],
+    rhs_s: (usize, usize),
+) {
+    gemm_f32_with(m, n, k, dst, dst_s, accumulate, lhs, lhs_s, rhs, rhs_s, true);
+}
+
+/// [`gemm_f32`], single-threaded when `threaded == false`.
+#[allow(clippy::too_many_arguments)]
+fn gemm_f32_with(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
     (dst_rs, dst_cs): (usize, usize),
     accumulate: bool,
     lhs: &[f32],
     (lhs_rs, lhs_cs): (usize, usize),
     rhs: &[f32],
     (rhs_rs, rhs_cs): (usize, usize),
+    threaded: bool,
 ) {
     if m == 0 || n == 0 {
         return;
@@ -46,7 +64,7 @@ fn gemm_f32(
     assert!(last(dst_rs, dst_cs, m, n) < dst.len(), "gemm dst out of bounds");
     assert!(last(lhs_rs, lhs_cs, m, k) < lhs.len(), "gemm lhs out of bounds");
     assert!(last(rhs_rs, rhs_cs, k, n) < rhs.len(), "gemm rhs out of bounds");
-    let par = if m * n * k < 64 * 64 * 64 {
+    let par = if !threaded || m * n * k < 64 * 64 * 64 {
         gemm::Parallelism::None
     } else {
         gemm::Parallelism::Rayon(threads())
@@ -256,20 +274,24 @@ pub(crate) fn conv_dw(g: &ConvGeom, col: &[f32], dy: &[f32], dw: (&mut [f32], bo
     if nt < 2 || r < DW_SPLIT_MIN_ROWS || co * kkc > DW_SPLIT_MAX_OUT {
         gemm_f32(co, kkc, r, dw.0, (kkc, 1), dw.1, dy, (1, co), col, (kkc, 1));
     } else {
-        gemm_at_b_split(co, kkc, r, dw, dy, col, nt);
+        gemm_split_k(co, kkc, r, dw, dy, (1, co), col, (kkc, 1), nt);
     }
 }
 
-/// `dst.0 (m x n) [+]= a^T * b` (accumulate when `dst.1`) with `a` stored `k x m` and `b`
-/// stored `k x n`, the depth `k` split into `parts` contiguous ranges computed in parallel by
-/// single-threaded GEMMs (the first into `dst.0`, the others into fresh buffers), then summed.
-fn gemm_at_b_split(
+/// `dst.0 (m x n, row-major) [+]= lhs (m x k) * rhs (k x n)` (accumulate when `dst.1`), strided
+/// operands as in [`gemm_f32`], the depth `k` split into `parts` contiguous ranges computed in
+/// parallel by single-threaded GEMMs (the first into `dst.0`, the others into fresh buffers),
+/// then summed.
+#[allow(clippy::too_many_arguments)]
+fn gemm_split_k(
     m: usize,
     n: usize,
     k: usize,
     dst: (&mut [f32], bool),
-    a: &[f32],
-    b: &[f32],
+    lhs: &[f32],
+    (lrs, lcs): (usize, usize),
+    rhs: &[f32],
+    (rrs, rcs): (usize, usize),
     parts: usize,
 ) {
     let (first, acc) = dst;
@@ -278,13 +300,8 @@ fn gemm_at_b_split(
     let mut rest: Vec<Vec<f32>> = (1..parts).map(|_| vec![0.0f32; out]).collect();
     let one = |t: usize, d: &mut [f32], acc: bool| {
         let (lo, hi) = ((t * per).min(k), ((t + 1) * per).min(k));
-        if lo == hi {
-            if !acc {
-                d.fill(0.0);
-            }
-            return;
-        }
-        gemm_single(m, n, hi - lo, d, acc, &a[lo * m..], &b[lo * n..]);
+        let (l, r) = (&lhs[(lo * lcs).min(lhs.len())..], &rhs[(lo * rrs).min(rhs.len())..]);
+        gemm_f32_with(m, n, hi - lo, d, (n, 1), acc, l, (lrs, lcs), r, (rrs, rcs), false);
     };
     rayon::join(
         || one(0, &mut first[..out], acc),
@@ -299,38 +316,6 @@ fn gemm_at_b_split(
             }
         }
     });
-}
-
-/// Single-threaded `dst (m x n) [+]= a^T * b` with `a` stored `k x m` and `b` stored `k x n`.
-fn gemm_single(m: usize, n: usize, k: usize, dst: &mut [f32], acc: bool, a: &[f32], b: &[f32]) {
-    let last = |rs: usize, cs: usize, rows: usize, cols: usize| (rows - 1) * rs + (cols - 1) * cs;
-    assert!(last(n, 1, m, n) < dst.len(), "gemm dst out of bounds");
-    assert!(last(1, m, m, k) < a.len(), "gemm lhs out of bounds");
-    assert!(last(n, 1, k, n) < b.len(), "gemm rhs out of bounds");
-    // SAFETY: the asserts bound every element reached; dst is a unique borrow.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            acc,
-            a.as_ptr(),
-            m as isize,
-            1,
-            b.as_ptr(),
-            1,
-            n as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
 }
 
 /// [`conv_dw`] splits its rows over the threads from this many rows.
@@ -771,7 +756,7 @@ mod tests {
             }
             for acc in [false, true] {
                 let mut d = prior.clone();
-                gemm_at_b_split(m, n, k, (&mut d, acc), &a, &b, parts);
+                gemm_split_k(m, n, k, (&mut d, acc), &a, (1, m), &b, (n, 1), parts);
                 for (i, (got, w)) in d.iter().zip(&want).enumerate() {
                     let w = if acc { w + prior[i] as f64 } else { *w };
                     assert!(
@@ -902,8 +887,18 @@ mod timing {
                     gemm_f32(co, kkc, r, &mut dw, (kkc, 1), false, &dy, (1, co), &col, (kkc, 1))
                 });
                 let split = min_ms(&mut || conv_dw(&g, &col, &dy, (&mut dw, false)));
+                let w: Vec<f32> = (0..g.w_len()).map(|i| (i % 5) as f32 * 0.01).collect();
+                let mut y = vec![0.0; g.out_len()];
+                let f1 = min_ms(&mut || {
+                    gemm_f32(r, co, kkc, &mut y, (co, 1), false, &col, (kkc, 1), &w, (1, kkc))
+                });
+                let nt = threads();
+                let f2 = min_ms(&mut || {
+                    gemm_split_k(r, co, kkc, (&mut y, false), &col, (kkc, 1), &w, (1, kkc), nt)
+                });
                 println!(
-                    "{h}x{h}x{ci} -> {co} k{k}: r {r} dW one call {one:.2} ms, split {split:.2} ms"
+                    "{h}x{h}x{ci} -> {co} k{k}: r {r} dW one call {one:.2} ms, split {split:.2} ms; \
+                     fwd one call {f1:.2} ms, split {f2:.2} ms"
                 );
                 h = g.ho();
                 ci = co;
