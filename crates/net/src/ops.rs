@@ -547,6 +547,9 @@ mod tests {
         bn_case(2, 5, true, 11);
         bn_case(3, 3, false, 12);
         bn_case(1, 40, true, 13);
+        // More rows than reduction chunks (several rows per chunk).
+        bn_case(30, 3, true, 14);
+        bn_case(30, 2, false, 15);
     }
 
     #[test]
