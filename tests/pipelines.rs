@@ -152,6 +152,41 @@ fn training_resumes_from_its_checkpoint() {
 }
 
 #[test]
+fn a_cosine_learning_rate_decay_changes_training_and_equal_ends_do_not() {
+    let dir = temp_dir("decay");
+    let train = |schedule: &str| {
+        format!(
+            r#"Pipeline(
+    seed: 2,
+    nodes: {{
+        "data": (kind: SyntheticSequences(preset: SurrealTrain, sequences: 1, frames: 4, crop: 32)),
+        "net": (kind: Regressor(preset: Tiny), inputs: {{ "image": "data.crop" }}),
+        "sup": (kind: ParameterSupervision(), inputs: {{ "params": "net.params", "gt": "data.gt" }}),
+    }},
+    schedule: {schedule},
+)"#
+        )
+    };
+    let constant = run(&train("Train(epochs: 3, batch: 2, learning_rate: 1e-3)"), &dir, "c");
+    let same = run(
+        &train("Train(epochs: 3, batch: 2, learning_rate: 1e-3, final_learning_rate: 1e-3)"),
+        &dir,
+        "s",
+    );
+    let decay = run(
+        &train("Train(epochs: 3, batch: 2, learning_rate: 1e-3, final_learning_rate: 1e-6)"),
+        &dir,
+        "d",
+    );
+    assert_eq!(constant.curves[0].points, same.curves[0].points);
+    // The first step runs at the start rate: the same loss; later steps differ.
+    let (c, d) = (&constant.curves[0].points, &decay.curves[0].points);
+    assert_eq!(c.len(), d.len());
+    assert_eq!(c[0], d[0]);
+    assert_ne!(c[c.len() - 1], d[d.len() - 1]);
+}
+
+#[test]
 fn shipped_pipelines_validate_and_a_broken_edge_is_reported_at_its_position() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines");
     let mut files: Vec<PathBuf> = Vec::new();

@@ -8,7 +8,7 @@
 use crate::metrics::{markdown_table, MethodMetrics};
 use crate::nodes::*;
 use crate::sample::{Params, Sample, SequenceSamples};
-use crate::schema::{NodeKind, Schedule};
+use crate::schema::{cosine_learning_rate, NodeKind, Schedule};
 use crate::sources::{self, SourceOptions};
 use crate::writers::{plot, write_atomic, Curve};
 use crate::Pipeline;
@@ -448,7 +448,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
     };
 
     match &p.spec.schedule {
-        Schedule::Train { epochs, batch, learning_rate } => {
+        Schedule::Train { epochs, batch, learning_rate, final_learning_rate } => {
             let mut seqs: Vec<SequenceSamples> = Vec::new();
             for s in stream.iter() {
                 seqs.push(s?);
@@ -477,8 +477,8 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                     state = s;
                 }
             }
-            let adam = AdamConfig { lr: *learning_rate, ..AdamConfig::default() };
             let steps_per_epoch = frames.len().div_ceil(*batch);
+            let total_steps = epochs * steps_per_epoch;
             let pb = progress(opts.progress, (epochs * steps_per_epoch) as u64, "train");
             pb.set_position((state.epochs_done * steps_per_epoch) as u64);
             if state.epochs_done >= *epochs {
@@ -498,6 +498,17 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                     if chunk.len() < 2 {
                         continue; // BatchNorm needs two samples
                     }
+                    // The step's place in the whole run (also after a resume) sets its rate.
+                    let lr = match final_learning_rate {
+                        Some(end) => cosine_learning_rate(
+                            *learning_rate,
+                            *end,
+                            epoch * steps_per_epoch + k,
+                            total_steps,
+                        ),
+                        None => *learning_rate,
+                    };
+                    let adam = AdamConfig { lr, ..AdamConfig::default() };
                     let samples: Vec<Sample> = chunk.iter().map(|&i| frames[i].clone()).collect();
                     let mut step = Step {
                         samples: &samples,

@@ -315,8 +315,13 @@ pub enum Schedule {
         epochs: usize,
         /// Samples per step.
         batch: usize,
-        /// Adam learning rate.
+        /// Adam learning rate (of the first step when `final_learning_rate` is set).
         learning_rate: f32,
+        /// Learning rate of the last step: when set, the rate follows a half cosine from
+        /// `learning_rate` down to this value over all the steps of the run (see
+        /// [`cosine_learning_rate`]); when absent, the rate stays constant.
+        #[serde(default)]
+        final_learning_rate: Option<f32>,
     },
     /// Test-time self-supervised adaptation of the regressor, per sequence.
     Adapt {
@@ -358,4 +363,41 @@ fn translation_weight() -> f32 {
 }
 fn one_usize() -> usize {
     1
+}
+
+/// The learning rate of step `step` (0-based) of `total` under a half-cosine decay from `start`
+/// to `end`: `start` at the first step, `end` at the last, smooth in between.
+///
+/// ```
+/// use mocap_graph::schema::cosine_learning_rate;
+/// assert_eq!(cosine_learning_rate(1e-3, 1e-5, 0, 100), 1e-3);
+/// assert!((cosine_learning_rate(1e-3, 1e-5, 99, 100) - 1e-5).abs() < 1e-9);
+/// ```
+pub fn cosine_learning_rate(start: f32, end: f32, step: usize, total: usize) -> f32 {
+    if total <= 1 {
+        return start;
+    }
+    let x = (step.min(total - 1) as f64) / ((total - 1) as f64);
+    let w = 0.5 * (1.0 + (std::f64::consts::PI * x).cos());
+    (end as f64 + (start as f64 - end as f64) * w) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::cosine_learning_rate;
+
+    #[test]
+    fn cosine_decay_runs_from_start_to_end_monotonically() {
+        let (a, b, n) = (1e-3f32, 1e-5f32, 101);
+        let r: Vec<f32> = (0..n).map(|k| cosine_learning_rate(a, b, k, n)).collect();
+        assert_eq!(r[0], a);
+        assert!((r[n - 1] - b).abs() < 1e-9, "{}", r[n - 1]);
+        assert!((r[50] - 0.5 * (a + b)).abs() < 1e-8, "{}", r[50]);
+        assert!(r.windows(2).all(|w| w[1] < w[0]), "not decreasing");
+        // Past the end it stays at the final rate; one step is the start rate.
+        assert_eq!(cosine_learning_rate(a, b, 500, n), r[n - 1]);
+        assert_eq!(cosine_learning_rate(a, b, 0, 1), a);
+        // Equal ends give the constant rate exactly.
+        assert!((0..n).all(|k| cosine_learning_rate(a, a, k, n) == a));
+    }
 }

@@ -243,11 +243,15 @@ impl Checker<'_> {
             Err(self.error(at, message.to_string(), Some(hint.to_string())))
         };
         match &self.spec.schedule {
-            Schedule::Train { epochs, batch, learning_rate } => {
+            Schedule::Train { epochs, batch, learning_rate, final_learning_rate } => {
                 positive_usize("epochs", *epochs).map_err(|p| self.error(at, p, None))?;
                 positive_usize("batch", *batch).map_err(|p| self.error(at, p, None))?;
                 positive_f32("learning_rate", *learning_rate)
                     .map_err(|p| self.error(at, p, None))?;
+                if let Some(end) = final_learning_rate {
+                    positive_f32("final_learning_rate", *end)
+                        .map_err(|p| self.error(at, p, None))?;
+                }
                 if !has(|k| matches!(k, NodeKind::Regressor(_))) || !has(NodeKind::is_loss) {
                     return fail("a Train schedule needs a Regressor and at least one loss", "add a ParameterSupervision node fed by the regressor's params and the source's gt");
                 }

@@ -167,3 +167,15 @@ fn missing_file_names_the_file() {
     let e = Pipeline::load("/nonexistent/pipe.ron").unwrap_err();
     assert!(e.to_string().starts_with("/nonexistent/pipe.ron: cannot read the pipeline"), "{e}");
 }
+
+#[test]
+fn a_non_positive_final_learning_rate_is_reported_at_the_schedule() {
+    let train = "Train(epochs: 1, batch: 2, learning_rate: 1e-3, final_learning_rate: 1e-5)";
+    let good = BASE.replace("Adapt(iterations: 5, learning_rate: 1e-4, pairs_per_batch: 2)", train);
+    assert_ne!(good, BASE);
+    Pipeline::parse(&good, "p.ron").unwrap();
+    let text = good.replace("final_learning_rate: 1e-5", "final_learning_rate: -1e-5");
+    let e = fails(&text);
+    assert!(e.message.contains("final_learning_rate"), "{e}");
+    assert_eq!(e.location.map(|l| l.line), position_of(&text, "schedule").map(|l| l.line));
+}
