@@ -122,21 +122,26 @@ fn direct_optimisation_lowers_the_loss_from_its_initialisation() {
     assert!(last < 0.2 * first, "loss {first} -> {last}");
 }
 
-#[test]
-fn training_resumes_from_its_checkpoint() {
-    let dir = temp_dir("resume");
-    let train = |epochs: usize| {
-        format!(
-            r#"Pipeline(
+/// Supervised training of the tiny network on one short sequence, under `schedule`.
+fn tiny_training(schedule: &str) -> String {
+    format!(
+        r#"Pipeline(
     seed: 2,
     nodes: {{
         "data": (kind: SyntheticSequences(preset: SurrealTrain, sequences: 1, frames: 4, crop: 32)),
         "net": (kind: Regressor(preset: Tiny), inputs: {{ "image": "data.crop" }}),
         "sup": (kind: ParameterSupervision(), inputs: {{ "params": "net.params", "gt": "data.gt" }}),
     }},
-    schedule: Train(epochs: {epochs}, batch: 2, learning_rate: 1e-3),
+    schedule: {schedule},
 )"#
-        )
+    )
+}
+
+#[test]
+fn training_resumes_from_its_checkpoint() {
+    let dir = temp_dir("resume");
+    let train = |epochs: usize| {
+        tiny_training(&format!("Train(epochs: {epochs}, batch: 2, learning_rate: 1e-3)"))
     };
     let a = run(&train(1), &dir, "train");
     let state = dir.join("train").join("checkpoints").join("state.json");
@@ -154,19 +159,7 @@ fn training_resumes_from_its_checkpoint() {
 #[test]
 fn a_cosine_learning_rate_decay_changes_training_and_equal_ends_do_not() {
     let dir = temp_dir("decay");
-    let train = |schedule: &str| {
-        format!(
-            r#"Pipeline(
-    seed: 2,
-    nodes: {{
-        "data": (kind: SyntheticSequences(preset: SurrealTrain, sequences: 1, frames: 4, crop: 32)),
-        "net": (kind: Regressor(preset: Tiny), inputs: {{ "image": "data.crop" }}),
-        "sup": (kind: ParameterSupervision(), inputs: {{ "params": "net.params", "gt": "data.gt" }}),
-    }},
-    schedule: {schedule},
-)"#
-        )
-    };
+    let train = tiny_training;
     let constant = run(&train("Train(epochs: 3, batch: 2, learning_rate: 1e-3)"), &dir, "c");
     let same = run(
         &train("Train(epochs: 3, batch: 2, learning_rate: 1e-3, final_learning_rate: 1e-3)"),
