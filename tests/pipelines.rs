@@ -57,6 +57,28 @@ fn loss_ids(s: &RunSummary) -> Vec<&str> {
     ids
 }
 
+/// Two adaptation steps of the tiny network with all three self-supervised losses on the frames
+/// of `source` (a source node kind with its settings).
+fn selfsup_on(source: &str) -> String {
+    format!(
+        r#"Pipeline(
+    nodes: {{
+        "data": (kind: {source}),
+        "net": (kind: Regressor(preset: Tiny), inputs: {{ "image": "data.crop" }}),
+        "body": (kind: Smpl(), inputs: {{ "params": "net.params" }}),
+        "cam": (kind: Camera(), inputs: {{
+            "params": "net.params", "vertices": "body.vertices", "joints": "body.joints",
+        }}),
+        "vis": (kind: Visibility(), inputs: {{ "vertices_cam": "cam.vertices_cam" }}),
+{KPT}
+{SEG}
+{MOTION}
+    }},
+    schedule: Adapt(iterations: 2, learning_rate: 1e-4, pairs_per_batch: 1),
+)"#
+    )
+}
+
 #[test]
 fn ground_truth_pipeline_runs_and_writes_metrics_near_zero() {
     let dir = temp_dir("truth");
@@ -254,24 +276,7 @@ fn a_video_folder_runs_through_the_self_supervised_losses() {
     let seq = gen.sequence(3, 0).unwrap();
     let folder = dir.join("clip");
     write_sequence(&folder, &seq).unwrap();
-    let text = format!(
-        r#"Pipeline(
-    nodes: {{
-        "data": (kind: VideoFolder(root: "{}")),
-        "net": (kind: Regressor(preset: Tiny), inputs: {{ "image": "data.crop" }}),
-        "body": (kind: Smpl(), inputs: {{ "params": "net.params" }}),
-        "cam": (kind: Camera(), inputs: {{
-            "params": "net.params", "vertices": "body.vertices", "joints": "body.joints",
-        }}),
-        "vis": (kind: Visibility(), inputs: {{ "vertices_cam": "cam.vertices_cam" }}),
-{KPT}
-{SEG}
-{MOTION}
-    }},
-    schedule: Adapt(iterations: 2, learning_rate: 1e-4, pairs_per_batch: 1),
-)"#,
-        folder.display()
-    );
+    let text = selfsup_on(&format!(r#"VideoFolder(root: "{}")"#, folder.display()));
     let s = run(&text, &dir, "video");
     assert_eq!(loss_ids(&s), ["kpt", "motion", "seg"]);
     assert!(s.losses.iter().all(|(_, v)| v.is_finite() && *v > 0.0), "{:?}", s.losses);
@@ -282,24 +287,7 @@ fn a_video_folder_runs_through_the_self_supervised_losses() {
 fn surreal_clips_run_through_the_self_supervised_losses() {
     let dir = temp_dir("surreal");
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/data/tests/data/surreal");
-    let text = format!(
-        r#"Pipeline(
-    nodes: {{
-        "data": (kind: SurrealClips(root: "{}", max_frames: 3)),
-        "net": (kind: Regressor(preset: Tiny), inputs: {{ "image": "data.crop" }}),
-        "body": (kind: Smpl(), inputs: {{ "params": "net.params" }}),
-        "cam": (kind: Camera(), inputs: {{
-            "params": "net.params", "vertices": "body.vertices", "joints": "body.joints",
-        }}),
-        "vis": (kind: Visibility(), inputs: {{ "vertices_cam": "cam.vertices_cam" }}),
-{KPT}
-{SEG}
-{MOTION}
-    }},
-    schedule: Adapt(iterations: 2, learning_rate: 1e-4, pairs_per_batch: 1),
-)"#,
-        root.display()
-    );
+    let text = selfsup_on(&format!(r#"SurrealClips(root: "{}", max_frames: 3)"#, root.display()));
     let s = run(&text, &dir, "surreal");
     assert_eq!(loss_ids(&s), ["kpt", "motion", "seg"]);
     assert!(s.losses.iter().all(|(_, v)| v.is_finite() && *v > 0.0), "{:?}", s.losses);
