@@ -797,12 +797,14 @@ mod tests {
 }
 
 #[cfg(test)]
-mod timing {
+pub(crate) mod timing {
     use super::*;
 
-    fn min_ms(f: &mut dyn FnMut()) -> f64 {
+    /// `runs` wall-clock times of `f` in ms, sorted, after one warm-up call (for the ignored
+    /// timing printouts of this crate).
+    pub(crate) fn sorted_ms(runs: usize, f: &mut dyn FnMut()) -> Vec<f64> {
         f();
-        let mut t: Vec<f64> = (0..7)
+        let mut t: Vec<f64> = (0..runs)
             .map(|_| {
                 let t0 = std::time::Instant::now();
                 f();
@@ -810,7 +812,11 @@ mod timing {
             })
             .collect();
         t.sort_by(|a, b| a.total_cmp(b));
-        t[0]
+        t
+    }
+
+    fn min_ms(f: &mut dyn FnMut()) -> f64 {
+        sorted_ms(7, f)[0]
     }
 
     /// Per-layer forward times of the `paper` convolutions:

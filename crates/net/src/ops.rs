@@ -621,18 +621,7 @@ mod tests {
         let dev = Cpu::default();
         let pool = Arc::new(Pool::default());
         let mut rng = rand::rngs::StdRng::seed_from_u64(1);
-        let median = |f: &mut dyn FnMut()| {
-            f();
-            let mut t: Vec<f64> = (0..5)
-                .map(|_| {
-                    let t0 = std::time::Instant::now();
-                    f();
-                    t0.elapsed().as_secs_f64() * 1e3
-                })
-                .collect();
-            t.sort_by(|a, b| a.total_cmp(b));
-            t[2]
-        };
+        let median = |f: &mut dyn FnMut()| crate::kernels::timing::sorted_ms(5, f)[2];
         let w = Param::new((1024, 16384), rand_vec(&mut rng, 1024 * 16384)).unwrap();
         let b = Param::new((1024,), rand_vec(&mut rng, 1024)).unwrap();
         let x = rand_vec(&mut rng, 16384);
