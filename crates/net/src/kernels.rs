@@ -230,6 +230,9 @@ pub(crate) fn conv_forward(g: &ConvGeom, x: &[f32], w: &[f32], col: &mut [f32], 
     if r <= STREAMING_MAX_ROWS {
         // Few output pixels (late layers at small batch): stream the weights unpacked.
         crate::smallm::gemm_nt(r, co, kkc, col, kkc, w, kkc, y, co, false);
+    } else if r <= FWD_SPLIT_ROWS_PER_CHANNEL * co && threads() > 1 {
+        // The weights outweigh the patches: each thread packs its own output channels' weights.
+        gemm_split_n(r, co, kkc, y, col, (kkc, 1), w, (1, kkc), threads());
     } else {
         gemm_f32(r, co, kkc, y, (co, 1), false, col, (kkc, 1), w, (1, kkc));
     }
@@ -240,6 +243,11 @@ pub(crate) fn conv_forward(g: &ConvGeom, x: &[f32], w: &[f32], col: &mut [f32], 
 /// (measured crossover on the `paper` shapes: streaming is 2.5-4x faster at 1-16 rows, even at
 /// 64 and 1.5-3x slower from 256 rows).
 pub(crate) const STREAMING_MAX_ROWS: usize = 64;
+
+/// [`conv_forward`] splits the output channels over the threads up to this many output pixels
+/// per channel (measured on the `paper` shapes at batch 8: the split is 1.3-1.8x faster at
+/// 128-512 pixels for 512-1024 channels, even at 2048 pixels for 256, slower at 8192 for 128).
+const FWD_SPLIT_ROWS_PER_CHANNEL: usize = 2;
 
 /// Convolution backward from the forward's patches `col` (`im2col` of the input). Writes
 /// (`dw.1 == false`) or adds (`true`) the weight gradient into `dw.0` and adds the input
@@ -314,6 +322,39 @@ fn gemm_split_k(
             for (d, v) in d.iter_mut().zip(&p[off..off + len]) {
                 *d += *v;
             }
+        }
+    });
+}
+
+/// `dst (m x n, row-major) = lhs (m x k) * rhs (k x n)`, strided operands as in [`gemm_f32`],
+/// the columns `n` split into `parts` ranges computed in parallel by single-threaded GEMMs into
+/// private buffers, then copied into place. Each thread packs only its own slice of `rhs`: one
+/// threaded GEMM call packs a narrow, deep left operand (the transposed problem's) on the calling
+/// thread alone, which for the late `paper` convolutions means 13M weights packed serially.
+#[allow(clippy::too_many_arguments)]
+fn gemm_split_n(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    lhs: &[f32],
+    lhs_s: (usize, usize),
+    rhs: &[f32],
+    (rrs, rcs): (usize, usize),
+    parts: usize,
+) {
+    let per = n.div_ceil(parts.max(1));
+    let mut blocks: Vec<Vec<f32>> = (0..n.div_ceil(per.max(1))).map(|_| Vec::new()).collect();
+    blocks.par_iter_mut().enumerate().for_each(|(t, out)| {
+        let (lo, hi) = (t * per, ((t + 1) * per).min(n));
+        *out = vec![0.0f32; m * (hi - lo)];
+        let r = &rhs[(lo * rcs).min(rhs.len())..];
+        gemm_f32_with(m, hi - lo, k, out, (hi - lo, 1), false, lhs, lhs_s, r, (rrs, rcs), false);
+    });
+    dst[..m * n].par_chunks_mut(n).enumerate().for_each(|(row, d)| {
+        for (t, b) in blocks.iter().enumerate() {
+            let (lo, hi) = (t * per, ((t + 1) * per).min(n));
+            d[lo..hi].copy_from_slice(&b[row * (hi - lo)..(row + 1) * (hi - lo)]);
         }
     });
 }
@@ -534,21 +575,18 @@ pub(crate) fn bn_lrelu_inplace(
 
 /// Fused BatchNorm + LeakyReLU backward. With `batch_stats` the mean and variance are functions
 /// of `x` (training mode); otherwise they are constants (frozen running statistics). Adds into
-/// `dgamma` / `dbeta` and `dx`.
+/// `dgamma` / `dbeta` (`dparams`) and writes the input gradient `dx`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn bn_lrelu_backward(
     rows: usize,
     c: usize,
     x: &[f32],
-    mean: &[f32],
-    inv_std: &[f32],
-    gamma: &[f32],
-    beta: &[f32],
+    (mean, inv_std): (&[f32], &[f32]),
+    (gamma, beta): (&[f32], &[f32]),
     slope: f32,
     batch_stats: bool,
     dy: &[f32],
-    dgamma: &mut [f32],
-    dbeta: &mut [f32],
+    (dgamma, dbeta): (&mut [f32], &mut [f32]),
     dx: &mut [f32],
 ) {
     // Per channel: z = a * x + shift (the pre-activation), xhat = (x - mean) * inv_std.
@@ -599,7 +637,7 @@ pub(crate) fn bn_lrelu_backward(
             {
                 let z = a * x + sh;
                 let dz = if z > 0.0 { *g } else { g * slope };
-                *d += a * (dz - m1 - (x - m) * is * m2);
+                *d = a * (dz - m1 - (x - m) * is * m2);
             }
         }
     });
@@ -780,6 +818,28 @@ mod tests {
         }
     }
 
+    /// The column-split product (forward of the late convolutions) against a naive f64
+    /// product, with uneven, single and more-parts-than-columns splits.
+    #[test]
+    fn split_columns_product_matches_naive() {
+        let val = |i: usize, p: usize| ((i * p) % 19) as f32 / 9.0 - 1.0;
+        for (m, n, k, parts) in [(7usize, 10usize, 33usize, 3usize), (5, 4, 8, 1), (3, 2, 5, 4)] {
+            // lhs row-major (m x k); rhs given as its transpose (n x k), as the weights are.
+            let a: Vec<f32> = (0..m * k).map(|i| val(i, 7)).collect();
+            let bt: Vec<f32> = (0..n * k).map(|i| val(i, 11)).collect();
+            let mut d = vec![f32::NAN; m * n];
+            gemm_split_n(m, n, k, &mut d, &a, (k, 1), &bt, (1, k), parts);
+            for i in 0..m {
+                for j in 0..n {
+                    let want: f64 =
+                        (0..k).map(|kk| a[i * k + kk] as f64 * bt[j * k + kk] as f64).sum();
+                    let got = d[i * n + j] as f64;
+                    assert!((got - want).abs() <= 1e-4 * (1.0 + want.abs()), "{m}x{n}x{k}/{parts}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn bn_lrelu_inplace_matches_out_of_place() {
         let (rows, c) = (37, 70);
@@ -902,9 +962,12 @@ pub(crate) mod timing {
                 let f2 = min_ms(&mut || {
                     gemm_split_k(r, co, kkc, (&mut y, false), &col, (kkc, 1), &w, (1, kkc), nt)
                 });
+                let f3 = min_ms(&mut || {
+                    gemm_split_n(r, co, kkc, &mut y, &col, (kkc, 1), &w, (1, kkc), nt)
+                });
                 println!(
                     "{h}x{h}x{ci} -> {co} k{k}: r {r} dW one call {one:.2} ms, split {split:.2} ms; \
-                     fwd one call {f1:.2} ms, split {f2:.2} ms"
+                     fwd one call {f1:.2} ms, split k {f2:.2} ms, split n {f3:.2} ms"
                 );
                 h = g.ho();
                 ci = co;
@@ -959,7 +1022,15 @@ pub(crate) mod timing {
                 let mut gx = vec![0.0; g.out_len()];
                 t_bnb += min_ms(&mut || {
                     bn_lrelu_backward(
-                        r, co, &y, &mean, &inv, &gam, &bet, 0.05, true, &dy, &mut dg, &mut db,
+                        r,
+                        co,
+                        &y,
+                        (&mean, &inv),
+                        (&gam, &bet),
+                        0.05,
+                        true,
+                        &dy,
+                        (&mut dg, &mut db),
                         &mut gx,
                     )
                 });

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use crate::config::{AdamConfig, BnMode, NetConfig, Preset};
 use crate::head::{self, Prediction, PredictionGrad, SupervisionWeights};
 use crate::kernels::{self, BnStats, ConvGeom};
-use crate::ops::{self, Act2, Act4, BnUse, Param, ParamDyn, Pool};
+use crate::ops::{self, Act2, Act4, BnLrelu, BnUse, Buf, Param, ParamDyn, Pool};
 use crate::NetError;
 
 /// Shared settings the layers need during a forward.
@@ -75,39 +75,31 @@ impl<const CO: usize, const K: usize, const S: usize> ConvBn<CO, K, S> {
         first: bool,
         ctx: &Ctx,
     ) -> Result<(Act4<T>, Option<BnStats>), NetError> {
-        let y =
-            ops::conv2d(x, &self.w, CO, K, S, &ctx.pool, !first).map_err(|e| dfdx_err(name, e))?;
-        match norm {
+        let (b, h, w, ci) = *x.shape();
+        let g = ConvGeom { batch: b, h, w, ci, co: CO, k: K, s: S };
+        let (ho, wo) = (g.ho(), g.wo());
+        let inv;
+        let mode = match norm {
             Norm::Batch => {
-                let (b, h, w, _) = *y.shape();
-                if b * h * w < 2 {
+                if b * ho * wo < 2 {
                     return Err(NetError::BatchNormSingleValue {
                         layer: name.to_string(),
                         batch: b,
-                        height: h,
-                        width: w,
+                        height: ho,
+                        width: wo,
                     });
                 }
-                let (out, stats) = ops::bn_lrelu(
-                    y,
-                    &self.gamma,
-                    &self.beta,
-                    BnUse::Batch(ctx.eps),
-                    ctx.slope,
-                    &ctx.pool,
-                )
-                .map_err(|e| dfdx_err(name, e))?;
-                Ok((out, Some(stats)))
+                BnUse::Batch(ctx.eps)
             }
             Norm::Running => {
-                let inv = self.running_inv_std(ctx.eps);
-                let mode = BnUse::Fixed(&self.running_mean, &inv);
-                let (out, _) =
-                    ops::bn_lrelu(y, &self.gamma, &self.beta, mode, ctx.slope, &ctx.pool)
-                        .map_err(|e| dfdx_err(name, e))?;
-                Ok((out, None))
+                inv = self.running_inv_std(ctx.eps);
+                BnUse::Fixed(&self.running_mean, &inv)
             }
-        }
+        };
+        let bn = BnLrelu { gamma: &self.gamma, beta: &self.beta, mode, slope: ctx.slope };
+        let (out, stats) = ops::conv2d(x, &self.w, (CO, K, S), Some(bn), &ctx.pool, !first)
+            .map_err(|e| dfdx_err(name, e))?;
+        Ok((out, stats.filter(|_| norm == Norm::Batch)))
     }
 }
 
@@ -136,7 +128,7 @@ pub(crate) trait ConvLayer: Send + Sync {
         x: &[f32],
         dims: Dims4,
         ctx: &Ctx,
-    ) -> Result<(Vec<f32>, Dims4), NetError>;
+    ) -> Result<(Buf, Dims4), NetError>;
     fn update_running(&mut self, stats: &BnStats, rows: usize, momentum: f32);
     fn visit<'a>(&'a self, prefix: &str, out: &mut Vec<(String, &'a dyn ParamDyn)>);
     fn visit_mut<'a>(&'a mut self, prefix: &str, out: &mut Vec<(String, &'a mut dyn ParamDyn)>);
@@ -161,7 +153,7 @@ impl<const CO: usize, const K: usize, const S: usize> ConvLayer for ConvBn<CO, K
         x: &[f32],
         (b, h, w, ci): Dims4,
         ctx: &Ctx,
-    ) -> Result<(Vec<f32>, Dims4), NetError> {
+    ) -> Result<(Buf, Dims4), NetError> {
         let g = ConvGeom { batch: b, h, w, ci, co: CO, k: K, s: S };
         if self.w.value.len() != g.w_len() || x.len() != g.in_len() {
             return Err(dfdx_err(name, dfdx::tensor::CpuError::WrongNumElements));
@@ -250,7 +242,7 @@ impl<SW: Shape, SB: Shape> Dense<SW, SB> {
         b: usize,
         slope: Option<f32>,
         ctx: &Ctx,
-    ) -> Result<Vec<f32>, NetError> {
+    ) -> Result<Buf, NetError> {
         let o = self.b.value.len();
         let i = x.len() / b.max(1);
         if b == 0 || x.len() != b * i || self.w.value.len() != o * i {
@@ -308,7 +300,7 @@ pub(crate) trait Backbone: Send + Sync {
         ctx: &Ctx,
     ) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError>;
     /// The fully connected layers on a plain `b x features` buffer.
-    fn fc_plain(&self, x: &[f32], b: usize, ctx: &Ctx) -> Result<Vec<f32>, NetError>;
+    fn fc_plain(&self, x: &[f32], b: usize, ctx: &Ctx) -> Result<Buf, NetError>;
     fn visit_fc<'a>(&'a self, out: &mut Vec<(String, &'a dyn ParamDyn)>);
     fn visit_all_mut<'a>(&'a mut self, out: &mut Vec<(String, &'a mut dyn ParamDyn)>);
 }
@@ -389,7 +381,7 @@ impl<
     ) -> Result<Act2<OwnedTape<f32, Cpu>>, NetError> {
         self.fc(x, ctx)
     }
-    fn fc_plain(&self, x: &[f32], b: usize, ctx: &Ctx) -> Result<Vec<f32>, NetError> {
+    fn fc_plain(&self, x: &[f32], b: usize, ctx: &Ctx) -> Result<Buf, NetError> {
         let h1 = self.fc1.fwd_plain("fc1", x, b, Some(ctx.slope), ctx)?;
         let h2 = self.fc2.fwd_plain("fc2", &h1, b, Some(ctx.slope), ctx)?;
         ctx.pool.give(h1);
@@ -606,20 +598,27 @@ impl Regressor {
 
     /// Raw outputs with frozen weights and running BatchNorm statistics (no tape).
     pub fn infer_raw(&self, images: &[f32]) -> Result<Vec<f32>, NetError> {
-        let (b, x) = self.input(images)?;
+        let (b, input) = self.input(images)?;
         let s = self.cfg.input.size;
         let c = self.cfg.input.channels();
         let ctx = self.ctx();
-        let (mut x, mut dims) = (x, (b, s, s, c));
+        let mut dims = (b, s, s, c);
+        let mut x: Option<Buf> = None;
         for (name, layer) in self.net.convs() {
-            let (y, d) = layer.fwd_plain(&name, &x, dims, &ctx)?;
-            ctx.pool.give(std::mem::replace(&mut x, y));
+            let (y, d) = layer.fwd_plain(&name, x.as_deref().unwrap_or(&input), dims, &ctx)?;
+            if let Some(used) = x.replace(y) {
+                ctx.pool.give(used);
+            }
             dims = d;
         }
         // NHWC flattens to (b, h * w * c) as it is.
-        let out = self.net.fc_plain(&x, b, &ctx)?;
-        ctx.pool.give(x);
-        Ok(out)
+        let out = self.net.fc_plain(x.as_deref().unwrap_or(&input), b, &ctx)?;
+        let raw = out.to_vec();
+        ctx.pool.give(out);
+        if let Some(used) = x {
+            ctx.pool.give(used);
+        }
+        Ok(raw)
     }
 
     /// Inference: decoded predictions with frozen weights and running BatchNorm statistics.

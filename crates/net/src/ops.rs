@@ -1,5 +1,5 @@
-//! Ops on dfdx's gradient tape: conv2d (im2col + GEMM), fused BatchNorm + LeakyReLU, dense
-//! (+ LeakyReLU). Each op computes its forward with the kernels in `kernels.rs`, moves the input
+//! Ops on dfdx's gradient tape: conv2d (im2col + GEMM) with an optional fused BatchNorm +
+//! LeakyReLU, dense (+ LeakyReLU). Each op computes its forward with the kernels in `kernels.rs`, moves the input
 //! tape to the output (`split_tape` / `put_tape`) and registers a backward closure with
 //! `Tape::add_backward_op` that reads the output gradient and accumulates the input gradient
 //! through `Gradients::get_or_alloc_mut` on `ghost()`s, and the parameter gradients into the
@@ -23,40 +23,65 @@ pub(crate) type Act4<T> = Tensor<(usize, usize, usize, usize), f32, Cpu, T>;
 /// Activation tensor of features: (batch, features).
 pub(crate) type Act2<T> = Tensor<(usize, usize), f32, Cpu, T>;
 
-/// Reusable f32 buffers (im2col scratch), so hot loops do not page-fault on fresh allocations.
+/// Reusable f32 buffers (im2col patches, copies of activations), so hot loops neither
+/// page-fault on fresh allocations nor re-zero memory they are about to overwrite.
 #[derive(Debug, Default)]
 pub(crate) struct Pool {
     free: Mutex<Vec<Vec<f32>>>,
 }
 
+/// A buffer from a [`Pool`]: the first `len` values of an allocation that may be longer. The
+/// whole allocation stays initialised between uses, so taking it again costs no fill; its
+/// contents on taking are unspecified (whatever its last user left).
+#[derive(Debug)]
+pub(crate) struct Buf {
+    data: Vec<f32>,
+    len: usize,
+}
+
+impl std::ops::Deref for Buf {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        &self.data[..self.len]
+    }
+}
+
+impl std::ops::DerefMut for Buf {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        &mut self.data[..self.len]
+    }
+}
+
 impl Pool {
     /// A buffer of length `n` with unspecified contents.
-    pub fn take(&self, n: usize) -> Vec<f32> {
+    pub fn take(&self, n: usize) -> Buf {
         let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        // Best fit: the smallest buffer with enough capacity.
+        // Best fit: the smallest buffer that is long enough.
         let pick = free
             .iter()
             .enumerate()
-            .filter(|(_, v)| v.capacity() >= n)
-            .min_by_key(|(_, v)| v.capacity())
+            .filter(|(_, v)| v.len() >= n)
+            .min_by_key(|(_, v)| v.len())
             .map(|(i, _)| i);
-        let mut v = match pick {
+        let data = match pick {
             Some(i) => free.swap_remove(i),
-            // Nothing large enough: a fresh buffer (growing a small one would copy it).
-            None => Vec::with_capacity(n),
+            // Nothing long enough: a fresh buffer (growing a short one would copy it).
+            None => {
+                drop(free);
+                vec![0.0; n]
+            }
         };
-        drop(free);
-        v.resize(n, 0.0);
-        v
+        Buf { data, len: n }
     }
     /// Returns a buffer for reuse.
-    pub fn give(&self, v: Vec<f32>) {
+    pub fn give(&self, buf: Buf) {
+        let v = buf.data;
         let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
         if free.len() < 16 {
             free.push(v);
-        } else if let Some((i, _)) = free.iter().enumerate().min_by_key(|(_, b)| b.capacity()) {
-            // Keep the larger buffers.
-            if free[i].capacity() < v.capacity() {
+        } else if let Some((i, _)) = free.iter().enumerate().min_by_key(|(_, b)| b.len()) {
+            // Keep the longer buffers.
+            if free[i].len() < v.len() {
                 free[i] = v;
             }
         }
@@ -192,7 +217,7 @@ impl<S: Shape> ParamDyn for Param<S> {
 }
 
 /// Copies a (contiguous) tensor's values into a pooled buffer.
-fn read<S: Shape, T>(t: &Tensor<S, f32, Cpu, T>, pool: &Pool) -> Vec<f32> {
+fn read<S: Shape, T>(t: &Tensor<S, f32, Cpu, T>, pool: &Pool) -> Buf {
     let mut v = pool.take(t.shape().num_elements());
     t.copy_into(&mut v);
     v
@@ -211,62 +236,6 @@ macro_rules! restore_grad {
     };
 }
 
-/// conv2d on the tape: NHWC input `(b, h, w, ci)`, weight `(co, k, k, ci)`, stride `s`, zero
-/// padding `k / 2`, no bias (a BatchNorm follows). With `input_grad == false` the backward skips
-/// the input gradient (first layer).
-pub(crate) fn conv2d<T: Tape<f32, Cpu>, S: Shape>(
-    x: Act4<T>,
-    w: &Param<S>,
-    co: usize,
-    k: usize,
-    s: usize,
-    pool: &Arc<Pool>,
-    input_grad: bool,
-) -> Result<Act4<T>, CpuError> {
-    let (b, h, wd, ci) = *x.shape();
-    let g = ConvGeom { batch: b, h, w: wd, ci, co, k, s };
-    if w.value.len() != g.w_len() {
-        return Err(CpuError::WrongNumElements);
-    }
-    let (x, mut tape) = x.split_tape();
-    let xv = read(&x, pool);
-    let mut col = pool.take(g.out_rows() * g.kkc());
-    let mut y = vec![0.0f32; g.out_len()];
-    kernels::conv_forward(&g, &xv, &w.value, &mut col, &mut y);
-    pool.give(xv);
-    let out = x.device().try_tensor_from_vec(y, (b, g.ho(), g.wo(), co))?;
-    if T::OWNS_TAPE {
-        // The backward reuses the forward's patches (`col`) instead of recomputing them.
-        let (x_g, out_g) = (x.ghost(), out.ghost());
-        let (wv, w_grad) = (w.value.clone(), w.grad.clone());
-        let pool = pool.clone();
-        tape.add_backward_op(move |grads| {
-            let gy = take_grad!(grads, out_g);
-            let mut gw = lock(&w_grad);
-            let gw = &mut *gw;
-            let mut dcol = if input_grad { pool.take(g.out_rows() * g.kkc()) } else { Vec::new() };
-            let gx = if input_grad { Some(grads.get_or_alloc_mut(&x_g)?) } else { None };
-            kernels::conv_backward(
-                &g,
-                &col,
-                &wv,
-                &gy,
-                (&mut gw.data, gw.valid),
-                gx.map(|v| &mut v[..]),
-                &mut dcol,
-            );
-            gw.valid = true;
-            restore_grad!(grads, out_g, gy);
-            pool.give(dcol);
-            pool.give(col);
-            Ok(())
-        });
-    } else {
-        pool.give(col);
-    }
-    Ok(out.put_tape(tape))
-}
-
 /// How a BatchNorm layer normalises.
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum BnUse<'a> {
@@ -276,76 +245,130 @@ pub(crate) enum BnUse<'a> {
     Fixed(&'a [f32], &'a [f32]),
 }
 
-/// Fused BatchNorm + LeakyReLU on the tape over an NHWC tensor. Returns the output and the
-/// statistics used (batch statistics in `Batch` mode, for the running averages).
-pub(crate) fn bn_lrelu<T: Tape<f32, Cpu>, S: Shape>(
+/// The BatchNorm + LeakyReLU that follows a convolution in [`conv2d`].
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BnLrelu<'a, S: Shape> {
+    /// Per-channel scale.
+    pub gamma: &'a Param<S>,
+    /// Per-channel shift.
+    pub beta: &'a Param<S>,
+    /// Which statistics normalise.
+    pub mode: BnUse<'a>,
+    /// LeakyReLU slope.
+    pub slope: f32,
+}
+
+/// conv2d on the tape: NHWC input `(b, h, w, ci)`, weight `(co, k, k, ci)`, stride `s`, zero
+/// padding `k / 2`, no bias; with `bn`, followed by a fused BatchNorm + LeakyReLU inside the same
+/// op, so the convolution's output never becomes a dfdx tensor (no copy of it, no zeroed gradient
+/// buffer for it). Returns the output and, with `bn`, the statistics used (batch statistics in
+/// `Batch` mode, for the running averages). With `input_grad == false` the backward skips the
+/// input gradient (first layer).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv2d<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
     x: Act4<T>,
-    gamma: &Param<S>,
-    beta: &Param<S>,
-    mode: BnUse<'_>,
-    slope: f32,
+    w: &Param<SW>,
+    (co, k, s): (usize, usize, usize),
+    bn: Option<BnLrelu<'_, SB>>,
     pool: &Arc<Pool>,
-) -> Result<(Act4<T>, BnStats), CpuError> {
-    let shape = *x.shape();
-    let c = shape.3;
-    let rows = shape.0 * shape.1 * shape.2;
-    if gamma.value.len() != c || beta.value.len() != c {
+    input_grad: bool,
+) -> Result<(Act4<T>, Option<BnStats>), CpuError> {
+    let (b, h, wd, ci) = *x.shape();
+    let g = ConvGeom { batch: b, h, w: wd, ci, co, k, s };
+    if w.value.len() != g.w_len() {
         return Err(CpuError::WrongNumElements);
     }
+    if let Some(n) = &bn {
+        if n.gamma.value.len() != co || n.beta.value.len() != co {
+            return Err(CpuError::WrongNumElements);
+        }
+    }
+    let (rows, len) = (g.out_rows(), g.out_len());
     let (x, mut tape) = x.split_tape();
     let xv = read(&x, pool);
-    let (stats, batch) = match mode {
-        BnUse::Batch(eps) => (kernels::batch_stats(rows, c, &xv, eps), true),
-        BnUse::Fixed(mean, inv_std) => (
-            BnStats { mean: mean.to_vec(), inv_std: inv_std.to_vec(), batch_var: Vec::new() },
-            false,
-        ),
+    let mut col = pool.take(rows * g.kkc());
+    // The op's output; with `bn`, the convolution writes `z`, which the backward keeps.
+    let mut y = vec![0.0f32; len];
+    let mut z = pool.take(if bn.is_some() { len } else { 0 });
+    let stats = match &bn {
+        None => {
+            kernels::conv_forward(&g, &xv, &w.value, &mut col, &mut y);
+            None
+        }
+        Some(n) => {
+            kernels::conv_forward(&g, &xv, &w.value, &mut col, &mut z);
+            let st = match n.mode {
+                BnUse::Batch(eps) => kernels::batch_stats(rows, co, &z, eps),
+                BnUse::Fixed(mean, inv_std) => BnStats {
+                    mean: mean.to_vec(),
+                    inv_std: inv_std.to_vec(),
+                    batch_var: Vec::new(),
+                },
+            };
+            let (gv, bv) = (&n.gamma.value, &n.beta.value);
+            let (m, is) = (&st.mean, &st.inv_std);
+            kernels::bn_lrelu_forward(rows, co, &z, m, is, gv, bv, n.slope, &mut y);
+            Some(st)
+        }
     };
-    let mut y = vec![0.0f32; rows * c];
-    kernels::bn_lrelu_forward(
-        rows,
-        c,
-        &xv,
-        &stats.mean,
-        &stats.inv_std,
-        &gamma.value,
-        &beta.value,
-        slope,
-        &mut y,
-    );
-    let out = x.device().try_tensor_from_vec(y, shape)?;
-    if T::OWNS_TAPE {
-        let (x_g, out_g) = (x.ghost(), out.ghost());
-        let (gv, bv) = (gamma.value.clone(), beta.value.clone());
-        let (g_grad, b_grad) = (gamma.grad.clone(), beta.grad.clone());
-        let (mean, inv_std) = (stats.mean.clone(), stats.inv_std.clone());
-        let pool = pool.clone();
-        tape.add_backward_op(move |grads| {
-            let gy = take_grad!(grads, out_g);
-            let (mut dgamma, mut dbeta) = (lock(&g_grad), lock(&b_grad));
-            let gx = grads.get_or_alloc_mut(&x_g)?;
+    pool.give(xv);
+    let out = x.device().try_tensor_from_vec(y, (b, g.ho(), g.wo(), co))?;
+    if !T::OWNS_TAPE {
+        pool.give(col);
+        pool.give(z);
+        return Ok((out.put_tape(tape), stats));
+    }
+    // What the backward of the BatchNorm needs: its parameters' values and gradients, the
+    // statistics, the slope and whether the statistics depend on the input.
+    let bn_back = bn.zip(stats.clone()).map(|(n, st)| {
+        let batch = matches!(n.mode, BnUse::Batch(_));
+        let params = (n.gamma.value.clone(), n.beta.value.clone());
+        (params, (n.gamma.grad.clone(), n.beta.grad.clone()), st, n.slope, batch)
+    });
+    // The backward reuses the forward's patches (`col`) instead of recomputing them.
+    let (x_g, out_g) = (x.ghost(), out.ghost());
+    let (wv, w_grad) = (w.value.clone(), w.grad.clone());
+    let pool = pool.clone();
+    tape.add_backward_op(move |grads| {
+        let gy = take_grad!(grads, out_g);
+        // d loss / d z: through the BatchNorm + LeakyReLU when there is one.
+        let mut dz = pool.take(if bn_back.is_some() { len } else { 0 });
+        if let Some(((gv, bv), (g_grad, b_grad), st, slope, batch)) = &bn_back {
+            let (mut dgamma, mut dbeta) = (lock(g_grad), lock(b_grad));
             kernels::bn_lrelu_backward(
                 rows,
-                c,
-                &xv,
-                &mean,
-                &inv_std,
-                &gv,
-                &bv,
-                slope,
-                batch,
+                co,
+                &z,
+                (&st.mean, &st.inv_std),
+                (gv, bv),
+                *slope,
+                *batch,
                 &gy,
-                dgamma.zeroed_if_stale(),
-                dbeta.zeroed_if_stale(),
-                gx,
+                (dgamma.zeroed_if_stale(), dbeta.zeroed_if_stale()),
+                &mut dz,
             );
-            restore_grad!(grads, out_g, gy);
-            pool.give(xv);
-            Ok(())
-        });
-    } else {
-        pool.give(xv);
-    }
+        }
+        let dzv: &[f32] = if bn_back.is_some() { &dz } else { &gy };
+        let mut gw = lock(&w_grad);
+        let gw = &mut *gw;
+        let mut dcol = pool.take(if input_grad { rows * g.kkc() } else { 0 });
+        let gx = if input_grad { Some(grads.get_or_alloc_mut(&x_g)?) } else { None };
+        kernels::conv_backward(
+            &g,
+            &col,
+            &wv,
+            dzv,
+            (&mut gw.data, gw.valid),
+            gx.map(|v| &mut v[..]),
+            &mut dcol,
+        );
+        gw.valid = true;
+        restore_grad!(grads, out_g, gy);
+        for buf in [dz, dcol, col, z] {
+            pool.give(buf);
+        }
+        Ok(())
+    });
     Ok((out.put_tape(tape), stats))
 }
 
@@ -447,6 +470,9 @@ mod tests {
         (0..k).map(|_| rng.gen_range(0..n)).collect()
     }
 
+    /// No BatchNorm after the convolution.
+    const PLAIN: Option<BnLrelu<'static, (usize,)>> = None;
+
     fn conv_case(g: ConvGeom, seed: u64) {
         let dev = Cpu::default();
         let pool = Arc::new(Pool::default());
@@ -457,7 +483,8 @@ mod tests {
         let w = Param::new((g.co, g.k, g.k, g.ci), wv.clone()).unwrap();
         let x_id = dev.tensor_from_vec(xv.clone(), (g.batch, g.h, g.w, g.ci));
         let x: Act4<OwnedTape<f32, Cpu>> = x_id.clone().put_tape(OwnedTape::default());
-        let y = conv2d(x, &w, g.co, g.k, g.s, &pool, true).unwrap();
+        let (y, stats) = conv2d(x, &w, (g.co, g.k, g.s), PLAIN, &pool, true).unwrap();
+        assert!(stats.is_none());
         assert_eq!(*y.shape(), (g.batch, g.ho(), g.wo(), g.co));
         // Values against the naive f64 reference.
         let yref = reference::conv(&g, &f64v(&xv), &f64v(&wv));
@@ -481,7 +508,7 @@ mod tests {
         assert_close("conv dw", &aw, &nw, 1e-4);
         // A no-tape forward gives the same values.
         let xn = dev.tensor_from_vec(xv, (g.batch, g.h, g.w, g.ci));
-        let yn = conv2d(xn, &w, g.co, g.k, g.s, &pool, true).unwrap();
+        let (yn, _) = conv2d(xn, &w, (g.co, g.k, g.s), PLAIN, &pool, true).unwrap();
         assert_eq!(yn.as_vec(), yv);
     }
 
@@ -496,15 +523,20 @@ mod tests {
         conv_case(ConvGeom { batch: 2, h: 16, w: 16, ci: 16, co: 32, k: 3, s: 1 }, 5);
         // Enough output pixels that the weight gradient is split over the threads.
         conv_case(ConvGeom { batch: 2, h: 64, w: 64, ci: 2, co: 3, k: 3, s: 1 }, 6);
+        // Few output pixels per channel: the forward splits the channels over the threads.
+        conv_case(ConvGeom { batch: 1, h: 10, w: 10, ci: 3, co: 64, k: 3, s: 1 }, 7);
     }
 
-    fn bn_case(rows_b: usize, c: usize, batch: bool, seed: u64) {
+    /// conv2d with the fused BatchNorm + LeakyReLU (batch or frozen statistics) against the
+    /// f64 reference composition and its central differences, for every input, weight and
+    /// BatchNorm parameter.
+    fn conv_bn_case(g: ConvGeom, batch: bool, seed: u64) {
         let dev = Cpu::default();
         let pool = Arc::new(Pool::default());
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        let (b, h, w) = (rows_b, 3, 2);
-        let rows = b * h * w;
-        let xv: Vec<f32> = rand_vec(&mut rng, rows * c).iter().map(|v| 2.0 * v + 0.3).collect();
+        let (rows, c) = (g.out_rows(), g.co);
+        let xv: Vec<f32> = rand_vec(&mut rng, g.in_len()).iter().map(|v| 2.0 * v + 0.3).collect();
+        let wv = rand_vec(&mut rng, g.w_len());
         let gv: Vec<f32> = rand_vec(&mut rng, c).iter().map(|v| 1.0 + 0.5 * v).collect();
         let bv = rand_vec(&mut rng, c);
         let rm = rand_vec(&mut rng, c);
@@ -512,44 +544,50 @@ mod tests {
         let gy = rand_vec(&mut rng, rows * c);
         let eps = 1e-5f32;
         let slope = 0.05f32;
+        let w = Param::new((g.co, g.k, g.k, g.ci), wv.clone()).unwrap();
         let gamma = Param::new((c,), gv.clone()).unwrap();
         let beta = Param::new((c,), bv.clone()).unwrap();
         let inv: Vec<f32> = rv.iter().map(|v| 1.0 / (v + eps).sqrt()).collect();
         let mode = if batch { BnUse::Batch(eps) } else { BnUse::Fixed(&rm, &inv) };
-        let x_id = dev.tensor_from_vec(xv.clone(), (b, h, w, c));
+        let bn = BnLrelu { gamma: &gamma, beta: &beta, mode, slope };
+        let x_id = dev.tensor_from_vec(xv.clone(), (g.batch, g.h, g.w, g.ci));
         let x: Act4<OwnedTape<f32, Cpu>> = x_id.clone().put_tape(OwnedTape::default());
-        let (y, _) = bn_lrelu(x, &gamma, &beta, mode, slope, &pool).unwrap();
+        let (y, stats) = conv2d(x, &w, (g.co, g.k, g.s), Some(bn), &pool, true).unwrap();
+        assert_eq!(stats.unwrap().batch_var.is_empty(), !batch);
         let (rm64, rv64) = (f64v(&rm), f64v(&rv));
         let frozen = if batch { None } else { Some((&rm64[..], &rv64[..])) };
-        let reff = |x: &[f64], g: &[f64], bb: &[f64]| {
-            reference::bn_lrelu(rows, c, x, g, bb, frozen, eps as f64, slope as f64)
+        let reff = |x: &[f64], w: &[f64], ga: &[f64], be: &[f64]| {
+            let z = reference::conv(&g, x, w);
+            reference::bn_lrelu(rows, c, &z, ga, be, frozen, eps as f64, slope as f64)
         };
-        let (x64, g64, b64) = (f64v(&xv), f64v(&gv), f64v(&bv));
+        let (x64, w64, g64, b64) = (f64v(&xv), f64v(&wv), f64v(&gv), f64v(&bv));
         let yv = y.as_vec();
-        assert_close("bn value", &yv, &reff(&x64, &g64, &b64), 1e-5);
+        assert_close("conv+bn value", &yv, &reff(&x64, &w64, &g64, &b64), 1e-5);
         let gyt = dev.tensor_from_vec(gy.clone(), *y.shape());
         let mut grads = (y * gyt).sum::<dfdx::shapes::Rank0, _>().backward();
         let gx = grads.get_or_alloc_mut(&x_id).unwrap().to_vec();
-        let gg = gamma.grad();
-        let gb = beta.grad();
-        let all_x: Vec<usize> = (0..rows * c).collect();
-        let all_c: Vec<usize> = (0..c).collect();
-        let nx = fd(&|p| dotf(&reff(p, &g64, &b64), &gy), &x64, &all_x, 1e-6);
-        let ng = fd(&|p| dotf(&reff(&x64, p, &b64), &gy), &g64, &all_c, 1e-6);
-        let nb = fd(&|p| dotf(&reff(&x64, &g64, p), &gy), &b64, &all_c, 1e-6);
-        assert_close("bn dx", &gx, &nx, 1e-4);
-        assert_close("bn dgamma", &gg, &ng, 1e-4);
-        assert_close("bn dbeta", &gb, &nb, 1e-4);
+        let (gw, gg, gb) = (w.grad(), gamma.grad(), beta.grad());
+        let all = |n: usize| (0..n).collect::<Vec<usize>>();
+        let h = 1e-6;
+        let nx = fd(&|p| dotf(&reff(p, &w64, &g64, &b64), &gy), &x64, &all(g.in_len()), h);
+        let nw = fd(&|p| dotf(&reff(&x64, p, &g64, &b64), &gy), &w64, &all(g.w_len()), h);
+        let ng = fd(&|p| dotf(&reff(&x64, &w64, p, &b64), &gy), &g64, &all(c), h);
+        let nb = fd(&|p| dotf(&reff(&x64, &w64, &g64, p), &gy), &b64, &all(c), h);
+        assert_close("conv+bn dx", &gx, &nx, 1e-4);
+        assert_close("conv+bn dw", &gw, &nw, 1e-4);
+        assert_close("conv+bn dgamma", &gg, &ng, 1e-4);
+        assert_close("conv+bn dbeta", &gb, &nb, 1e-4);
     }
 
     #[test]
-    fn bn_lrelu_matches_reference_and_finite_differences() {
-        bn_case(2, 5, true, 11);
-        bn_case(3, 3, false, 12);
-        bn_case(1, 40, true, 13);
+    fn conv_bn_lrelu_matches_reference_and_finite_differences() {
+        let g = ConvGeom { batch: 2, h: 3, w: 2, ci: 2, co: 5, k: 3, s: 1 };
+        conv_bn_case(g, true, 11);
+        conv_bn_case(ConvGeom { co: 3, ..g }, false, 12);
+        conv_bn_case(ConvGeom { batch: 1, h: 5, w: 4, co: 40, k: 5, s: 2, ..g }, true, 13);
         // More rows than reduction chunks (several rows per chunk).
-        bn_case(30, 3, true, 14);
-        bn_case(30, 2, false, 15);
+        conv_bn_case(ConvGeom { batch: 30, co: 3, ..g }, true, 14);
+        conv_bn_case(ConvGeom { batch: 30, co: 2, ..g }, false, 15);
     }
 
     #[test]
@@ -636,14 +674,29 @@ mod tests {
             println!("mocap-net dense 16384 -> 1024, batch 1, {order}: {ms:.2} ms");
         }
         crate::kernels::DENSE_STREAMING_MAX_BATCH.store(streaming, Relaxed);
-        let gamma = Param::new((64,), vec![1.0; 64]).unwrap();
-        let beta = Param::new((64,), vec![0.0; 64]).unwrap();
-        let xv = rand_vec(&mut rng, 8 * 64 * 64 * 64);
+        // The BatchNorm + LeakyReLU part of conv2d: statistics, forward, backward.
+        let (rows, c) = (8 * 64 * 64, 64);
+        let (gamma, beta) = (vec![1.0; c], vec![0.0; c]);
+        let (xv, gy) = (rand_vec(&mut rng, rows * c), rand_vec(&mut rng, rows * c));
+        let (mut y, mut dx) = (vec![0.0; rows * c], vec![0.0; rows * c]);
+        let (mut dg, mut db) = (vec![0.0; c], vec![0.0; c]);
         let ms = median(&mut || {
-            let xt: Act4<OwnedTape<f32, Cpu>> =
-                dev.tensor_from_vec(xv.clone(), (8, 64, 64, 64)).put_tape(OwnedTape::default());
-            let (y, _) = bn_lrelu(xt, &gamma, &beta, BnUse::Batch(1e-5), 0.05, &pool).unwrap();
-            let _ = y.sum::<dfdx::shapes::Rank0, _>().backward();
+            let st = kernels::batch_stats(rows, c, &xv, 1e-5);
+            let (m, is) = (&st.mean, &st.inv_std);
+            kernels::bn_lrelu_forward(rows, c, &xv, m, is, &gamma, &beta, 0.05, &mut y);
+            let (dp, g) = ((&mut dg[..], &mut db[..]), &gy);
+            kernels::bn_lrelu_backward(
+                rows,
+                c,
+                &xv,
+                (m, is),
+                (&gamma, &beta),
+                0.05,
+                true,
+                g,
+                dp,
+                &mut dx,
+            );
         });
         println!("mocap-net fused BatchNorm + LeakyReLU, 8x64x64x64, train fwd+bwd: {ms:.2} ms");
     }
