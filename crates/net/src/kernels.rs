@@ -389,9 +389,7 @@ pub(crate) fn dense_forward(
     if let Some(a) = slope {
         y[..b * o].par_chunks_mut(4096).for_each(|c| {
             for v in c {
-                if *v < 0.0 {
-                    *v *= a;
-                }
+                *v *= lrelu_gain(*v, a);
             }
         });
     }
@@ -423,7 +421,7 @@ pub(crate) fn dense_backward(
         Some(a) => dy[..b * o]
             .iter()
             .zip(&y[..b * o])
-            .map(|(g, v)| if *v > 0.0 { *g } else { *g * a })
+            .map(|(g, v)| *g * lrelu_gain(*v, a))
             .collect::<Vec<f32>>()
             .into(),
         None => std::borrow::Cow::Borrowed(&dy[..b * o]),
@@ -508,15 +506,23 @@ fn fold_affine(mean: &[f32], inv_std: &[f32], gamma: &[f32], beta: &[f32]) -> (V
     (a, shift)
 }
 
+/// The LeakyReLU's derivative at `z`: 1 above zero, `slope` otherwise. Written as a product
+/// factor so that the loops compile to vector selects: a branch on the sign mispredicts on half
+/// the values of a real layer and made the BatchNorm passes 4x slower than on sorted data.
+#[inline(always)]
+fn lrelu_gain(z: f32, slope: f32) -> f32 {
+    if z > 0.0 {
+        1.0
+    } else {
+        slope
+    }
+}
+
 /// LeakyReLU of the BatchNorm affine map, one element.
 #[inline(always)]
 fn affine_lrelu(x: f32, a: f32, shift: f32, slope: f32) -> f32 {
     let z = a * x + shift;
-    if z > 0.0 {
-        z
-    } else {
-        z * slope
-    }
+    z * lrelu_gain(z, slope)
 }
 
 /// Rows per task of the element-wise BatchNorm loops (about 16 K values).
@@ -542,9 +548,8 @@ pub(crate) fn bn_lrelu_forward(
     let per = bn_rows_per_task(c) * c;
     y[..rows * c].par_chunks_mut(per).zip(x[..rows * c].par_chunks(per)).for_each(|(ys, xs)| {
         for (yr, xr) in ys.chunks_exact_mut(c).zip(xs.chunks_exact(c)) {
-            let xr = &xr[..c];
-            for j in 0..c {
-                yr[j] = affine_lrelu(xr[j], a[j], sh[j], slope);
+            for ((y, x), (a, sh)) in yr.iter_mut().zip(xr).zip(a.iter().zip(sh)) {
+                *y = affine_lrelu(*x, *a, *sh, slope);
             }
         }
     });
@@ -566,8 +571,8 @@ pub(crate) fn bn_lrelu_inplace(
     let (a, sh) = (&a[..c], &sh[..c]);
     y[..rows * c].par_chunks_mut(bn_rows_per_task(c) * c).for_each(|ys| {
         for yr in ys.chunks_exact_mut(c) {
-            for j in 0..c {
-                yr[j] = affine_lrelu(yr[j], a[j], sh[j], slope);
+            for (y, (a, sh)) in yr.iter_mut().zip(a.iter().zip(sh)) {
+                *y = affine_lrelu(*y, *a, *sh, slope);
             }
         }
     });
@@ -603,7 +608,7 @@ pub(crate) fn bn_lrelu_backward(
             .zip(mean.iter().zip(inv_std))
         {
             let z = a * x + sh;
-            let dz = if z > 0.0 { *g } else { g * slope };
+            let dz = g * lrelu_gain(z, slope);
             *s1 += dz as f64;
             *s2 += (dz * ((x - m) * is)) as f64;
         }
@@ -636,7 +641,7 @@ pub(crate) fn bn_lrelu_backward(
                 .zip(mean.iter().zip(inv_std).zip(mdz.iter().zip(&mdzx)))
             {
                 let z = a * x + sh;
-                let dz = if z > 0.0 { *g } else { g * slope };
+                let dz = g * lrelu_gain(z, slope);
                 *d = a * (dz - m1 - (x - m) * is * m2);
             }
         }
@@ -1012,6 +1017,15 @@ pub(crate) mod timing {
                 let (mean, inv) = (vec![0.1; co], vec![1.1; co]);
                 let (gam, bet) = (vec![1.0; co], vec![0.0; co]);
                 let (mut dg, mut db) = (vec![0.0; co], vec![0.0; co]);
+                // Signs as random as a trained layer's (a predictable sign pattern would hide
+                // the cost of a branch per value).
+                let mut state = 0x9e37_79b9_7f4a_7c15u64;
+                for v in y.iter_mut() {
+                    state ^= state << 13;
+                    state ^= state >> 7;
+                    state ^= state << 17;
+                    *v = (state >> 40) as f32 / (1u64 << 23) as f32 - 1.0 + 0.1;
+                }
                 t_bnf += min_ms(&mut || {
                     std::hint::black_box(batch_stats(r, co, &y, 1e-5));
                 });
