@@ -184,7 +184,10 @@ pub(crate) fn im2col(g: &ConvGeom, x: &[f32], col: &mut [f32]) {
 }
 
 /// Sums the patch gradients `dcol` back onto the input gradient: `dx += col2im(dcol)`.
-/// Parallel over input rows (a gather, so no write conflicts).
+/// Parallel over input rows (a gather, so no write conflicts). For one kernel row `kh`, the
+/// patch of output pixel `ox` covers a contiguous run of input pixels, so each step is one
+/// vector add of up to `k * ci` values, as in [`im2col`]. Output pixels run from right to left
+/// so that every input value receives its terms in increasing `kw` within each `kh`.
 pub(crate) fn col2im_add(g: &ConvGeom, dcol: &[f32], dx: &mut [f32]) {
     let (ho, wo, kkc, ci, k, s, pad) = (g.ho(), g.wo(), g.kkc(), g.ci, g.k, g.s, g.pad());
     let (h, w) = (g.h, g.w);
@@ -193,29 +196,28 @@ pub(crate) fn col2im_add(g: &ConvGeom, dcol: &[f32], dx: &mut [f32]) {
         let iy = row_idx % h;
         for kh in 0..k {
             let ty = iy + pad;
-            if ty < kh || (ty - kh) % s != 0 {
+            if ty < kh || !(ty - kh).is_multiple_of(s) {
                 continue;
             }
             let oy = (ty - kh) / s;
             if oy >= ho {
                 continue;
             }
-            for ix in 0..w {
-                let dst = &mut dst_row[ix * ci..(ix + 1) * ci];
-                let tx = ix + pad;
-                for kw in 0..k {
-                    if tx < kw || (tx - kw) % s != 0 {
-                        continue;
-                    }
-                    let ox = (tx - kw) / s;
-                    if ox >= wo {
-                        continue;
-                    }
-                    let r = (b * ho + oy) * wo + ox;
-                    let off = r * kkc + (kh * k + kw) * ci;
-                    for (d, v) in dst.iter_mut().zip(&dcol[off..off + ci]) {
-                        *d += *v;
-                    }
+            for ox in (0..wo).rev() {
+                let ix0 = (ox * s) as isize - pad as isize;
+                // The kw positions that land inside the row.
+                let lo = (-ix0).max(0) as usize;
+                let hi = ((w as isize - ix0).min(k as isize)).max(0) as usize;
+                if hi <= lo {
+                    continue;
+                }
+                let src = ((b * ho + oy) * wo + ox) * kkc + kh * k * ci;
+                let dst = (ix0 + lo as isize) as usize * ci;
+                let n = (hi - lo) * ci;
+                for (d, v) in
+                    dst_row[dst..dst + n].iter_mut().zip(&dcol[src + lo * ci..src + hi * ci])
+                {
+                    *d += *v;
                 }
             }
         }
@@ -820,6 +822,34 @@ mod tests {
         gemm_f32(g.co, kkc, r, &mut d2, (kkc, 1), false, &dy, (1, g.co), &col, (kkc, 1));
         for (x, y) in d1.iter().zip(&d2) {
             assert!((x - y).abs() <= 1e-3 * (1.0 + y.abs()), "{x} vs {y}");
+        }
+    }
+
+    /// col2im is the adjoint of im2col: <im2col(x), d> = <x, col2im(d)>, on strided, padded
+    /// and narrower-than-kernel shapes.
+    #[test]
+    fn col2im_is_the_adjoint_of_im2col() {
+        let val = |i: usize, p: usize| ((i * p) % 29) as f32 / 14.0 - 1.0;
+        for g in [
+            ConvGeom { batch: 2, h: 7, w: 6, ci: 3, co: 1, k: 3, s: 1 },
+            ConvGeom { batch: 1, h: 9, w: 8, ci: 2, co: 1, k: 5, s: 2 },
+            ConvGeom { batch: 3, h: 2, w: 3, ci: 4, co: 1, k: 5, s: 2 },
+            ConvGeom { batch: 1, h: 1, w: 1, ci: 1, co: 1, k: 3, s: 1 },
+        ] {
+            let x: Vec<f32> = (0..g.in_len()).map(|i| val(i, 7)).collect();
+            let d: Vec<f32> = (0..g.out_rows() * g.kkc()).map(|i| val(i, 11)).collect();
+            let mut col = vec![0.0; d.len()];
+            im2col(&g, &x, &mut col);
+            let prior: Vec<f32> = (0..g.in_len()).map(|i| val(i, 3)).collect();
+            let mut dx = prior.clone();
+            col2im_add(&g, &d, &mut dx);
+            let lhs: f64 = col.iter().zip(&d).map(|(a, b)| *a as f64 * *b as f64).sum();
+            let rhs: f64 = x
+                .iter()
+                .zip(dx.iter().zip(&prior))
+                .map(|(a, (b, p))| *a as f64 * (b - p) as f64)
+                .sum();
+            assert!((lhs - rhs).abs() <= 1e-4 * (1.0 + lhs.abs()), "{g:?}: {lhs} vs {rhs}");
         }
     }
 

@@ -7,13 +7,16 @@
 //! connected layers, to 69 body-pose values (23 joints, axis-angle), 10 betas, three camera
 //! angles, (tx, ty) and the focal length ([`OutputScaling`] documents the mapping).
 //!
-//! dfdx 0.13 has no convolution on stable Rust; this crate adds conv2d (im2col + AVX-512 GEMM),
-//! a fused BatchNorm + LeakyReLU and a dense layer as ops on dfdx's gradient tape
-//! (`Tape::add_backward_op`, `split_tape` / `put_tape`, `ghost()`,
-//! `Gradients::get_or_alloc_mut`). Products with few rows (the late layers at batch 1, the
-//! dense layers at small batch) use a weight-streaming kernel that does not pack the weights;
-//! inference runs the same kernels on plain buffers, without the tape. Activations are NHWC
-//! internally; images are given planar (channels x height x width per sample).
+//! dfdx 0.13 has no convolution on stable Rust; this crate adds conv2d (im2col + AVX-512 GEMM)
+//! with its BatchNorm + LeakyReLU fused into the same op, and a dense layer, as ops on dfdx's
+//! gradient tape (`Tape::add_backward_op`, `split_tape` / `put_tape`, `ghost()`,
+//! `Gradients::get_or_alloc_mut`). The raw convolution output stays in the op's own buffer:
+//! only the normalised, activated output of each layer becomes a dfdx tensor. Products with
+//! few rows (the late layers at batch 1, the dense layers at small batch) use a
+//! weight-streaming kernel that does not pack the weights; where the weights outweigh the
+//! patches, each thread packs only its own output channels. Inference runs the same kernels on
+//! plain buffers, without the tape. Activations are NHWC internally; images are given planar
+//! (channels x height x width per sample).
 //!
 //! Steps: [`Regressor::supervised_step`] (targets, weighted squared error, Adam);
 //! [`Regressor::forward_train`] + [`Regressor::apply_gradients`] for gradients that arrive from

@@ -77,7 +77,9 @@ impl Pool {
     pub fn give(&self, buf: Buf) {
         let v = buf.data;
         let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        if free.len() < 16 {
+        // Enough for every buffer a training step holds at once (patches and conv outputs of
+        // ten layers, copies of inputs), so steady-state steps allocate nothing.
+        if free.len() < 64 {
             free.push(v);
         } else if let Some((i, _)) = free.iter().enumerate().min_by_key(|(_, b)| b.len()) {
             // Keep the longer buffers.
