@@ -12,6 +12,16 @@ fn threads() -> usize {
     rayon::current_num_threads().max(1)
 }
 
+/// Runs `f` on a thread of rayon's global pool (inline when already on one). The kernels' many
+/// parallel loops (and GEMM's per-block ones) then start from a pool thread, which pushes work
+/// to its own queue for the others to steal, instead of each loop being injected from outside,
+/// and the serial work between them no longer shares the cores with the pool's spinning
+/// threads: 3-8 % of a `paper` training step on 2 cores. Only work that keeps dfdx's tape on
+/// one thread can move (the tape is not `Send`): a whole supervised step, inference, Adam.
+pub(crate) fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| f())
+}
+
 /// `dst (m x n, row stride dst_rs) = [dst +] lhs * rhs` with explicit strides (row, column).
 ///
 /// Safety contract (checked by the callers' slice lengths): every index the strides reach is in

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 
 use crate::config::{AdamConfig, BnMode, NetConfig, Preset};
 use crate::head::{self, Prediction, PredictionGrad, SupervisionWeights};
-use crate::kernels::{self, BnStats, ConvGeom};
+use crate::kernels::{self, on_pool, BnStats, ConvGeom};
 use crate::ops::{self, Act2, Act4, BnLrelu, BnUse, Buf, Param, ParamDyn, Pool};
 use crate::NetError;
 
@@ -598,6 +598,11 @@ impl Regressor {
 
     /// Raw outputs with frozen weights and running BatchNorm statistics (no tape).
     pub fn infer_raw(&self, images: &[f32]) -> Result<Vec<f32>, NetError> {
+        on_pool(|| self.infer_raw_here(images))
+    }
+
+    /// [`Regressor::infer_raw`] on the calling thread.
+    fn infer_raw_here(&self, images: &[f32]) -> Result<Vec<f32>, NetError> {
         let (b, input) = self.input(images)?;
         let s = self.cfg.input.size;
         let c = self.cfg.input.channels();
@@ -738,9 +743,8 @@ impl Regressor {
         self.raw_gradients(fwd, d_raw)?;
         self.adam_step += 1;
         let t = self.adam_step;
-        for (_, p) in self.params_mut() {
-            p.adam(adam, t);
-        }
+        let mut params = self.params_mut();
+        on_pool(|| params.iter_mut().for_each(|(_, p)| p.adam(adam, t)));
         Ok(())
     }
 
@@ -748,6 +752,17 @@ impl Regressor {
     /// against `targets` (one per sample), backward, Adam. Returns the mean loss over the batch
     /// (before the update).
     pub fn supervised_step(
+        &mut self,
+        images: &[f32],
+        targets: &[Prediction],
+        weights: &SupervisionWeights,
+        adam: &AdamConfig,
+    ) -> Result<f64, NetError> {
+        on_pool(|| self.supervised_step_here(images, targets, weights, adam))
+    }
+
+    /// [`Regressor::supervised_step`] on the calling thread.
+    fn supervised_step_here(
         &mut self,
         images: &[f32],
         targets: &[Prediction],

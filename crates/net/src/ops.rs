@@ -154,7 +154,7 @@ pub(crate) fn lock(g: &Mutex<GradBuf>) -> std::sync::MutexGuard<'_, GradBuf> {
 }
 
 /// Object-safe access to a parameter, for the optimiser and checkpoints.
-pub(crate) trait ParamDyn {
+pub(crate) trait ParamDyn: Send + Sync {
     /// Dimensions.
     fn dims(&self) -> Vec<usize>;
     /// Current values.
