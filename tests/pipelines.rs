@@ -172,10 +172,20 @@ fn training_resumes_from_its_checkpoint() {
     };
     assert_eq!(read()["epochs_done"], 1);
     assert_eq!(a.curves[0].points.len(), 2);
-    // Asking for two epochs in the same folder runs only the second one.
+    // Asking for two epochs in the same folder runs only the second one...
     let b = run(&train(2), &dir, "train");
     assert_eq!(read()["epochs_done"], 2);
     assert_eq!(b.curves[0].points.first().map(|p| p.0), Some(2.0));
+    // ... exactly as an uninterrupted two-epoch run does (Adam's state is in the checkpoint).
+    let whole = run(&train(2), &dir, "whole");
+    assert_eq!(b.curves[0].points, whole.curves[0].points[2..]);
+    let weights = |stage: &str| {
+        let ck = dir.join(stage).join("checkpoints").join("regressor.safetensors");
+        let net = mocap::net::Regressor::load(ck).unwrap();
+        let n = net.config().input.sample_len();
+        net.infer_raw(&vec![0.5; n]).unwrap()
+    };
+    assert_eq!(weights("train"), weights("whole"));
 }
 
 #[test]

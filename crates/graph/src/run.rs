@@ -467,8 +467,8 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             if let (true, Ok(text)) = (ck.exists(), std::fs::read_to_string(&state_path)) {
                 if let Ok(s) = serde_json::from_str::<TrainState>(&text) {
                     let reg = regressor_of(&mut graph)?;
-                    reg.load_weights(&ck)
-                        .with_context(|| format!("resuming from {}", ck.display()))?;
+                    // Weights, running statistics and Adam's state: the run continues exactly.
+                    reg.resume(&ck).with_context(|| format!("resuming from {}", ck.display()))?;
                     tracing::info!(
                         epochs_done = s.epochs_done,
                         "resuming training from {}",
@@ -536,7 +536,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                     pb.set_message(format!("loss {total:.3}"));
                 }
                 // Epoch done: checkpoint atomically, then the state that points at it.
-                regressor_of(&mut graph)?.save(&ck).context("saving the checkpoint")?;
+                regressor_of(&mut graph)?.save_resumable(&ck).context("saving the checkpoint")?;
                 state.epochs_done = epoch + 1;
                 write_atomic(&state_path, serde_json::to_string(&state)?.as_bytes())?;
                 tracing::info!(epoch = epoch + 1, "checkpoint {}", ck.display());

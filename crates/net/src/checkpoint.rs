@@ -1,6 +1,8 @@
 //! safetensors checkpoints: every parameter and BatchNorm running statistic as an F32 tensor,
 //! the full [`NetConfig`] (preset, input, output scaling) and the Adam step as JSON metadata.
-//! Written to a temporary file in the same directory, synced, then renamed (atomic).
+//! A resumable checkpoint adds both Adam moments of every parameter (`<name>.adam_m`,
+//! `<name>.adam_v`). Written to a temporary file in the same directory, synced, then renamed
+//! (atomic).
 
 use std::collections::HashMap;
 use std::io::Write;
@@ -50,12 +52,33 @@ fn config_of(path: &Path, bytes: &[u8]) -> Result<NetConfig, NetError> {
     serde_json::from_str(cfg).map_err(|e| ck_err(path, format!("metadata `config`: {e}")))
 }
 
+/// Tensor names of a parameter's Adam moments in a resumable checkpoint.
+fn moment_names(param: &str) -> (String, String) {
+    (format!("{param}.adam_m"), format!("{param}.adam_v"))
+}
+
 impl Regressor {
-    /// Writes a checkpoint atomically (temporary file + rename).
+    /// Writes a checkpoint atomically (temporary file + rename): weights, BatchNorm running
+    /// statistics and the configuration. Loading it starts a fresh optimiser.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
-        let path = path.as_ref();
+        self.write(path.as_ref(), false)
+    }
+
+    /// [`Regressor::save`] plus the optimiser's state (both Adam moments of every parameter and
+    /// the step count), so that [`Regressor::resume`] continues training exactly where it
+    /// stopped. Three times the size of a plain checkpoint.
+    pub fn save_resumable(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        self.write(path.as_ref(), true)
+    }
+
+    fn write(&self, path: &Path, optimizer: bool) -> Result<(), NetError> {
         let mut named: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         for (name, p) in self.params() {
+            if optimizer {
+                let ((mn, vn), (m, v)) = (moment_names(&name), p.moments());
+                named.push((mn, p.dims(), to_bytes(m)));
+                named.push((vn, p.dims(), to_bytes(v)));
+            }
             named.push((name, p.dims(), to_bytes(p.values())));
         }
         for (name, b) in self.buffers() {
@@ -76,6 +99,7 @@ impl Regressor {
             ("preset".to_string(), self.config().preset.name().to_string()),
             ("config".to_string(), cfg),
             ("adam_step".to_string(), self.adam_step().to_string()),
+            ("optimizer".to_string(), optimizer.to_string()),
         ]);
         let bytes = safetensors::serialize(views, Some(meta))
             .map_err(|e| ck_err(path, format!("serialize: {e}")))?;
@@ -96,22 +120,54 @@ impl Regressor {
         })
     }
 
-    /// Builds a network from a checkpoint (its configuration comes from the metadata).
+    /// Builds a network from a checkpoint (its configuration comes from the metadata), with a
+    /// fresh optimiser (the moments of a resumable checkpoint are not read).
     pub fn load(path: impl AsRef<Path>) -> Result<Self, NetError> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
         let cfg = config_of(path, &bytes)?;
         let mut net = Regressor::new(cfg).map_err(|e| ck_err(path, format!("config: {e}")))?;
-        net.fill_from(path, &bytes)?;
+        net.fill_from(path, &bytes, false)?;
         Ok(net)
     }
 
-    /// Loads a checkpoint's weights into this network. Its configuration (preset, input,
-    /// output scaling) must equal this network's; otherwise a clear error, nothing changed.
+    /// Loads a checkpoint's weights into this network and resets the optimiser. Its
+    /// configuration (preset, input, output scaling) must equal this network's; otherwise a
+    /// clear error, nothing changed.
     pub fn load_weights(&mut self, path: impl AsRef<Path>) -> Result<(), NetError> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-        let cfg = config_of(path, &bytes)?;
+        self.check_config(path, &bytes)?;
+        self.fill_from(path, &bytes, false)
+    }
+
+    /// Loads a checkpoint written by [`Regressor::save_resumable`]: weights, running
+    /// statistics, Adam moments and step count, so the next step is the one the saved run
+    /// would have taken. The same configuration checks as [`Regressor::load_weights`]; a
+    /// checkpoint without optimiser state is an error, nothing changed.
+    ///
+    /// ```
+    /// use mocap_net::{NetConfig, Preset, Regressor};
+    ///
+    /// let net = Regressor::new(NetConfig::new(Preset::Tiny))?;
+    /// let path = std::env::temp_dir().join(format!("mocap-net-doc-{}.st", std::process::id()));
+    /// net.save_resumable(&path)?; // after some training steps, in practice
+    /// let mut again = Regressor::new(NetConfig::new(Preset::Tiny))?;
+    /// again.resume(&path)?;
+    /// assert_eq!(again.adam_step(), net.adam_step());
+    /// # std::fs::remove_file(&path).ok();
+    /// # Ok::<(), mocap_net::NetError>(())
+    /// ```
+    pub fn resume(&mut self, path: impl AsRef<Path>) -> Result<(), NetError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+        self.check_config(path, &bytes)?;
+        self.fill_from(path, &bytes, true)
+    }
+
+    /// The checkpoint's configuration must equal this network's.
+    fn check_config(&self, path: &Path, bytes: &[u8]) -> Result<(), NetError> {
+        let cfg = config_of(path, bytes)?;
         if cfg.preset != self.config().preset {
             return Err(ck_err(
                 path,
@@ -134,12 +190,31 @@ impl Regressor {
                 ),
             ));
         }
-        self.fill_from(path, &bytes)
+        Ok(())
     }
 
-    fn fill_from(&mut self, path: &Path, bytes: &[u8]) -> Result<(), NetError> {
+    /// Reads every tensor (and with `optimizer` the Adam state) and checks it before changing
+    /// anything.
+    fn fill_from(&mut self, path: &Path, bytes: &[u8], optimizer: bool) -> Result<(), NetError> {
         let st = SafeTensors::deserialize(bytes)
             .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
+        let step = if optimizer {
+            let (_, meta) = SafeTensors::read_metadata(bytes)
+                .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
+            let info = meta.metadata().clone().unwrap_or_default();
+            if info.get("optimizer").map(String::as_str) != Some("true") {
+                return Err(ck_err(
+                    path,
+                    "holds no optimiser state (written by `save`, not `save_resumable`)",
+                ));
+            }
+            let step = info.get("adam_step").ok_or_else(|| ck_err(path, "no `adam_step`"))?;
+            let step: u64 =
+                step.parse().map_err(|e| ck_err(path, format!("metadata `adam_step`: {e}")))?;
+            Some(step)
+        } else {
+            None
+        };
         let read = |name: &str, dims: &[usize]| -> Result<Vec<f32>, NetError> {
             let t =
                 st.tensor(name).map_err(|_| ck_err(path, format!("missing tensor `{name}`")))?;
@@ -165,8 +240,13 @@ impl Regressor {
         };
         // Read and check everything first, then write: a bad file changes nothing.
         let mut values = Vec::new();
+        let mut moments = Vec::new();
         for (name, p) in self.params() {
             values.push(read(&name, &p.dims())?);
+            if optimizer {
+                let (mn, vn) = moment_names(&name);
+                moments.push((read(&mn, &p.dims())?, read(&vn, &p.dims())?));
+            }
         }
         let mut bufs = Vec::new();
         for (name, b) in self.buffers() {
@@ -176,6 +256,12 @@ impl Regressor {
             p.set(v);
         }
         self.reset_optimizer();
+        if let Some(step) = step {
+            for ((_, p), (m, v)) in self.params_mut().into_iter().zip(&moments) {
+                p.set_moments(m, v);
+            }
+            self.adam_step = step;
+        }
         for ((_, b), v) in self.buffers_mut().into_iter().zip(bufs) {
             *b = v;
         }

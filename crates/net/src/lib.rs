@@ -22,7 +22,9 @@
 //! [`Regressor::forward_train`] + [`Regressor::apply_gradients`] for gradients that arrive from
 //! outside (d loss / d prediction per sample, injected as the upstream gradient of the output);
 //! [`Regressor::infer`] with frozen weights. [`BnMode`] chooses batch or frozen running
-//! statistics. Checkpoints are safetensors ([`Regressor::save`], [`Regressor::load`]).
+//! statistics. Checkpoints are safetensors ([`Regressor::save`], [`Regressor::load`]);
+//! [`Regressor::save_resumable`] adds Adam's state, which [`Regressor::resume`] restores so
+//! that an interrupted training run continues exactly.
 //!
 //! ```
 //! use mocap_net::{AdamConfig, BnMode, InputSpec, NetConfig, Preset, Regressor};

@@ -425,7 +425,7 @@ pub struct Regressor {
     net: Box<dyn Backbone>,
     dev: Cpu,
     pool: Arc<Pool>,
-    adam_step: u64,
+    pub(crate) adam_step: u64,
     id: u64,
 }
 

@@ -163,6 +163,10 @@ pub(crate) trait ParamDyn: Send + Sync {
     fn set(&mut self, src: &[f32]);
     /// Resets the Adam moments.
     fn reset_moments(&mut self);
+    /// The Adam moments (first, second).
+    fn moments(&self) -> (&[f32], &[f32]);
+    /// Overwrites the Adam moments; both have the parameter's length.
+    fn set_moments(&mut self, m: &[f32], v: &[f32]);
     /// Marks the gradient as stale (before a backward pass).
     fn clear_grad(&self);
     /// A copy of the current gradient (zeros when none was recorded); used by the gradient
@@ -187,6 +191,13 @@ impl<S: Shape> ParamDyn for Param<S> {
     fn reset_moments(&mut self) {
         self.m.fill(0.0);
         self.v.fill(0.0);
+    }
+    fn moments(&self) -> (&[f32], &[f32]) {
+        (&self.m, &self.v)
+    }
+    fn set_moments(&mut self, m: &[f32], v: &[f32]) {
+        self.m.copy_from_slice(m);
+        self.v.copy_from_slice(v);
     }
     fn clear_grad(&self) {
         lock(&self.grad).valid = false;

@@ -68,6 +68,51 @@ fn save_load_round_trip_is_bit_exact() {
     assert_eq!(fwd.predictions().len(), 4);
 }
 
+/// Raw outputs as bits, for exact comparisons.
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+#[test]
+fn a_resumed_run_continues_exactly_where_it_stopped() {
+    let cfg = tiny_cfg();
+    let imgs = images(&cfg, 4);
+    let mut targets = vec![Prediction::zeros(450.0); 4];
+    targets[1].pose.iter_mut().for_each(|v| *v = 0.2);
+    let step = |net: &mut Regressor| {
+        let (w, adam) = (SupervisionWeights::default(), AdamConfig::default());
+        net.supervised_step(&imgs, &targets, &w, &adam).unwrap()
+    };
+    // Uninterrupted: five steps.
+    let mut whole = Regressor::new(cfg).unwrap();
+    let losses: Vec<f64> = (0..5).map(|_| step(&mut whole)).collect();
+    // Interrupted after two steps, resumed in a fresh network for the other three.
+    let mut first = Regressor::new(cfg).unwrap();
+    for _ in 0..2 {
+        step(&mut first);
+    }
+    let d = dir("resume");
+    let (plain, full) = (d.join("plain.safetensors"), d.join("full.safetensors"));
+    first.save(&plain).unwrap();
+    first.save_resumable(&full).unwrap();
+    let mut resumed = Regressor::new(cfg).unwrap();
+    resumed.resume(&full).unwrap();
+    assert_eq!(resumed.adam_step(), 2);
+    let later: Vec<f64> = (0..3).map(|_| step(&mut resumed)).collect();
+    assert_eq!(later, losses[2..], "losses after the resume");
+    assert_eq!(bits(&resumed.infer_raw(&imgs).unwrap()), bits(&whole.infer_raw(&imgs).unwrap()));
+    // Weights alone (or `load` of a resumable file) restart the optimiser: a different run.
+    let mut restarted = Regressor::load(&full).unwrap();
+    assert_eq!(restarted.adam_step(), 0);
+    assert_eq!(step(&mut restarted), losses[2], "same weights, same loss");
+    assert_ne!(step(&mut restarted), losses[3], "a fresh optimiser takes another step");
+    // Resuming from a checkpoint without optimiser state is an error that changes nothing.
+    let before = bits(&resumed.infer_raw(&imgs).unwrap());
+    let err = resumed.resume(&plain).unwrap_err().to_string();
+    assert!(err.contains("no optimiser state"), "{err}");
+    assert_eq!(bits(&resumed.infer_raw(&imgs).unwrap()), before);
+}
+
 #[test]
 fn wrong_preset_or_settings_is_a_clear_error() {
     let cfg = tiny_cfg();
