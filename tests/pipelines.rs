@@ -186,6 +186,13 @@ fn training_resumes_from_its_checkpoint() {
         net.infer_raw(&vec![0.5; n]).unwrap()
     };
     assert_eq!(weights("train"), weights("whole"));
+    // A weights-only checkpoint (from before resumable ones) still resumes, with a fresh Adam.
+    run(&train(1), &dir, "old");
+    let ck = dir.join("old").join("checkpoints").join("regressor.safetensors");
+    mocap::net::Regressor::load(&ck).unwrap().save(&ck).unwrap();
+    let c = run(&train(2), &dir, "old");
+    assert_eq!(c.curves[0].points.first().map(|p| p.0), Some(2.0));
+    assert_ne!(c.curves[0].points, whole.curves[0].points[2..]);
 }
 
 #[test]

@@ -15,7 +15,7 @@ use crate::Pipeline;
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use mocap_data::rng::Rng;
-use mocap_net::{AdamConfig, BnMode};
+use mocap_net::{AdamConfig, BnMode, NetError};
 use mocap_smpl::BodyModel;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
@@ -468,7 +468,22 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 if let Ok(s) = serde_json::from_str::<TrainState>(&text) {
                     let reg = regressor_of(&mut graph)?;
                     // Weights, running statistics and Adam's state: the run continues exactly.
-                    reg.resume(&ck).with_context(|| format!("resuming from {}", ck.display()))?;
+                    match reg.resume(&ck) {
+                        Ok(()) => {}
+                        Err(NetError::NoOptimizerState { .. }) => {
+                            tracing::warn!(
+                                "{} holds weights only (an older checkpoint): resuming with a \
+                                 fresh optimiser, so the run differs from an uninterrupted one",
+                                ck.display()
+                            );
+                            reg.load_weights(&ck)
+                                .with_context(|| format!("resuming from {}", ck.display()))?;
+                        }
+                        Err(e) => {
+                            return Err(e)
+                                .with_context(|| format!("resuming from {}", ck.display()))
+                        }
+                    }
                     tracing::info!(
                         epochs_done = s.epochs_done,
                         "resuming training from {}",

@@ -203,10 +203,7 @@ impl Regressor {
                 .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
             let info = meta.metadata().clone().unwrap_or_default();
             if info.get("optimizer").map(String::as_str) != Some("true") {
-                return Err(ck_err(
-                    path,
-                    "holds no optimiser state (written by `save`, not `save_resumable`)",
-                ));
+                return Err(NetError::NoOptimizerState { path: path.to_path_buf() });
             }
             let step = info.get("adam_step").ok_or_else(|| ck_err(path, "no `adam_step`"))?;
             let step: u64 =

@@ -83,4 +83,13 @@ pub enum NetError {
         /// What is wrong and what was expected.
         message: String,
     },
+    /// [`crate::Regressor::resume`] was given a checkpoint without optimiser state (written by
+    /// `save`, or by a version before resumable checkpoints); `load_weights` reads it.
+    #[error(
+        "checkpoint {path} holds no optimiser state (written by `save`, not `save_resumable`)"
+    )]
+    NoOptimizerState {
+        /// The file.
+        path: PathBuf,
+    },
 }

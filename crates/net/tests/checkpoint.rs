@@ -108,8 +108,9 @@ fn a_resumed_run_continues_exactly_where_it_stopped() {
     assert_ne!(step(&mut restarted), losses[3], "a fresh optimiser takes another step");
     // Resuming from a checkpoint without optimiser state is an error that changes nothing.
     let before = bits(&resumed.infer_raw(&imgs).unwrap());
-    let err = resumed.resume(&plain).unwrap_err().to_string();
-    assert!(err.contains("no optimiser state"), "{err}");
+    let err = resumed.resume(&plain).unwrap_err();
+    assert!(matches!(err, NetError::NoOptimizerState { .. }), "{err}");
+    assert!(err.to_string().contains("no optimiser state"), "{err}");
     assert_eq!(bits(&resumed.infer_raw(&imgs).unwrap()), before);
 }
 
