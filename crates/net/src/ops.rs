@@ -1,15 +1,16 @@
 //! Ops on dfdx's gradient tape: conv2d (im2col + GEMM) with an optional fused BatchNorm +
-//! LeakyReLU, dense (+ LeakyReLU). Each op computes its forward with the kernels in `kernels.rs`, moves the input
-//! tape to the output (`split_tape` / `put_tape`) and registers a backward closure with
-//! `Tape::add_backward_op` that reads the output gradient and accumulates the input gradient
-//! through `Gradients::get_or_alloc_mut` on `ghost()`s, and the parameter gradients into the
-//! parameters' own persistent buffers ([`GradBuf`]).
+//! LeakyReLU, dense (+ LeakyReLU). Each op computes its forward with the kernels in
+//! `kernels.rs`, moves the input tape to the output (`split_tape` / `put_tape`) and registers a
+//! backward closure with `Tape::add_backward_op` that reads the output gradient and accumulates
+//! the input gradient through `Gradients::get_or_alloc_mut` on `ghost()`s, and the parameter
+//! gradients into the parameters' own persistent buffers ([`GradBuf`]).
 //!
 //! dfdx 0.13 has no public borrow of a tensor's data, so parameters are not dfdx tensors: each
 //! keeps its values in a shared snapshot (`Param::value`, read by the kernels and the backward
 //! closures, so the 190 MB of `paper` weights are never copied per step) and its gradient in a
 //! persistent buffer that the optimiser consumes (no per-step allocation and zeroing of 190 MB
-//! of gradients). Activations and their gradients live on dfdx's tape.
+//! of gradients). The ops' outputs and their gradients live on dfdx's tape; what an op keeps
+//! for its backward (patches, the raw convolution output) lives in pooled buffers ([`Buf`]).
 
 use std::sync::{Arc, Mutex};
 
