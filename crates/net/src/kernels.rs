@@ -17,7 +17,8 @@ fn threads() -> usize {
 /// to its own queue for the others to steal, instead of each loop being injected from outside,
 /// and the serial work between them no longer shares the cores with the pool's spinning
 /// threads: 3-8 % of a `paper` training step on 2 cores. Only work that keeps dfdx's tape on
-/// one thread can move (the tape is not `Send`): a whole supervised step, inference, Adam.
+/// one thread can move (the tape is not `Send`): a whole supervised step, inference, Adam; on
+/// the external-gradient path, each op's kernels (one call per op and direction).
 pub(crate) fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     rayon::scope(|_| f())
 }

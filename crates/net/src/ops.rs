@@ -304,7 +304,7 @@ pub(crate) fn conv2d<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
     // The op's output; with `bn`, the convolution writes `z`, which the backward keeps.
     let mut y = vec![0.0f32; len];
     let mut z = pool.take(if bn.is_some() { len } else { 0 });
-    let stats = match &bn {
+    let stats = kernels::on_pool(|| match &bn {
         None => {
             kernels::conv_forward(&g, &xv, &w.value, &mut col, &mut y);
             None
@@ -324,7 +324,7 @@ pub(crate) fn conv2d<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
             kernels::bn_lrelu_forward(rows, co, &z, m, is, gv, bv, n.slope, &mut y);
             Some(st)
         }
-    };
+    });
     pool.give(xv);
     let out = x.device().try_tensor_from_vec(y, (b, g.ho(), g.wo(), co))?;
     if !T::OWNS_TAPE {
@@ -345,37 +345,38 @@ pub(crate) fn conv2d<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
     let pool = pool.clone();
     tape.add_backward_op(move |grads| {
         let gy = take_grad!(grads, out_g);
-        // d loss / d z: through the BatchNorm + LeakyReLU when there is one.
         let mut dz = pool.take(if bn_back.is_some() { len } else { 0 });
-        if let Some(((gv, bv), (g_grad, b_grad), st, slope, batch)) = &bn_back {
-            let (mut dgamma, mut dbeta) = (lock(g_grad), lock(b_grad));
-            kernels::bn_lrelu_backward(
-                rows,
-                co,
-                &z,
-                (&st.mean, &st.inv_std),
-                (gv, bv),
-                *slope,
-                *batch,
-                &gy,
-                (dgamma.zeroed_if_stale(), dbeta.zeroed_if_stale()),
-                &mut dz,
-            );
-        }
-        let dzv: &[f32] = if bn_back.is_some() { &dz } else { &gy };
-        let mut gw = lock(&w_grad);
-        let gw = &mut *gw;
         let mut dcol = pool.take(if input_grad { rows * g.kkc() } else { 0 });
         let gx = if input_grad { Some(grads.get_or_alloc_mut(&x_g)?) } else { None };
-        kernels::conv_backward(
-            &g,
-            &col,
-            &wv,
-            dzv,
-            (&mut gw.data, gw.valid),
-            gx.map(|v| &mut v[..]),
-            &mut dcol,
-        );
+        let mut gw = lock(&w_grad);
+        let gw = &mut *gw;
+        // The BatchNorm parameters' gradient buffers (locked here: guards stay on this thread).
+        let mut bn_grads = bn_back.as_ref().map(|(_, (g, b), ..)| (lock(g), lock(b)));
+        let dbn = bn_grads.as_mut().map(|(g, b)| (g.zeroed_if_stale(), b.zeroed_if_stale()));
+        kernels::on_pool(|| {
+            // d loss / d z: through the BatchNorm + LeakyReLU when there is one.
+            let dzv: &[f32] = match (&bn_back, dbn) {
+                (Some(((gv, bv), _, st, slope, batch)), Some(dparams)) => {
+                    kernels::bn_lrelu_backward(
+                        rows,
+                        co,
+                        &z,
+                        (&st.mean, &st.inv_std),
+                        (gv, bv),
+                        *slope,
+                        *batch,
+                        &gy,
+                        dparams,
+                        &mut dz,
+                    );
+                    &dz
+                }
+                _ => &gy,
+            };
+            let dw = (&mut gw.data[..], gw.valid);
+            kernels::conv_backward(&g, &col, &wv, dzv, dw, gx.map(|v| &mut v[..]), &mut dcol);
+        });
+        drop(bn_grads);
         gw.valid = true;
         restore_grad!(grads, out_g, gy);
         for buf in [dz, dcol, col, z] {
@@ -404,7 +405,8 @@ pub(crate) fn dense<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
     let (x, mut tape) = x.split_tape();
     let xv = read(&x, pool);
     let mut y = vec![0.0f32; b * o];
-    kernels::dense_forward(b, i, o, &xv, &w.value, &bias.value, slope, &mut y);
+    let (wv, bv) = (&w.value, &bias.value);
+    kernels::on_pool(|| kernels::dense_forward(b, i, o, &xv, wv, bv, slope, &mut y));
     let keep_y = if T::OWNS_TAPE && slope.is_some() { y.clone() } else { Vec::new() };
     let out = x.device().try_tensor_from_vec(y, (b, o))?;
     if T::OWNS_TAPE {
@@ -414,23 +416,15 @@ pub(crate) fn dense<T: Tape<f32, Cpu>, SW: Shape, SB: Shape>(
         let pool = pool.clone();
         tape.add_backward_op(move |grads| {
             let gy = take_grad!(grads, out_g);
-            let (mut dw, mut db) = (lock(&w_grad), lock(&b_grad));
-            let dw = &mut *dw;
+            let (mut gw, mut gb) = (lock(&w_grad), lock(&b_grad));
+            let gw = &mut *gw;
             let gx = if input_grad { Some(grads.get_or_alloc_mut(&x_g)?) } else { None };
-            kernels::dense_backward(
-                b,
-                i,
-                o,
-                &xv,
-                &wv,
-                &keep_y,
-                slope,
-                &gy,
-                (&mut dw.data, dw.valid),
-                db.zeroed_if_stale(),
-                gx.map(|v| &mut v[..]),
-            );
-            dw.valid = true;
+            let (dw, db) = ((&mut gw.data[..], gw.valid), gb.zeroed_if_stale());
+            let gx = gx.map(|v| &mut v[..]);
+            kernels::on_pool(|| {
+                kernels::dense_backward(b, i, o, &xv, &wv, &keep_y, slope, &gy, dw, db, gx)
+            });
+            gw.valid = true;
             restore_grad!(grads, out_g, gy);
             pool.give(xv);
             Ok(())
