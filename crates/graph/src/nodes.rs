@@ -675,14 +675,19 @@ impl Node for CameraNode {
     }
 }
 
-/// Ray-cast vertex visibility (no gradient: a mask).
-pub struct VisibilityNode;
+/// Ray-cast vertex visibility (no gradient: a mask). Keeps one BVH per batch slot between
+/// steps ([`mocap_visibility::FrameTrees`]): an Optimize or Adapt step moves each frame's mesh
+/// a little, so refitting the slot's tree replaces a build per frame.
+#[derive(Default)]
+pub struct VisibilityNode {
+    trees: mocap_visibility::FrameTrees,
+}
 
 impl Node for VisibilityNode {
     fn forward(&mut self, step: &mut Step<'_>, inputs: &Inputs<'_>) -> Result<Outputs> {
         let (per, pts) = points3_in(inputs, "vertices_cam")?;
         let frames: Vec<&[[f32; 3]]> = pts.chunks(per.max(1)).collect();
-        let vis = mocap_visibility::visibility_batch(
+        let vis = self.trees.visibility(
             &frames,
             step.model.faces(),
             &mocap_visibility::BatchOptions::default(),

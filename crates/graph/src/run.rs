@@ -150,7 +150,7 @@ impl Graph {
                 NodeKind::Camera(c) => {
                     Box::new(CameraNode::new(c).with_context(|| format!("node `{}`", p.order[i]))?)
                 }
-                NodeKind::Visibility(_) => Box::new(VisibilityNode),
+                NodeKind::Visibility(_) => Box::new(VisibilityNode::default()),
                 NodeKind::KeypointLoss(s) => Box::new(KeypointLossNode::new(s)),
                 NodeKind::SegmentationLoss(s) => Box::new(SegmentationLossNode::new(s)),
                 NodeKind::MotionLoss(s) => Box::new(MotionLossNode::new(s)),

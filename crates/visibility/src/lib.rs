@@ -9,7 +9,8 @@
 //! [`simd_name`]) and a watertight ray/triangle test for rays from the camera. On it:
 //! - [`MeshBvh::facet_visibility`]: the paper's facet visibility (a ray from the camera centre
 //!   through each facet centroid), in a robust, documented form; [`vertex_visibility`] derives
-//!   the vertices of visible facets; [`visibility_batch`] runs a batch of frames in parallel;
+//!   the vertices of visible facets; [`visibility_batch`] runs a batch of frames in parallel,
+//!   [`FrameTrees`] keeps one tree per frame across the steps of an iterative solver;
 //!   [`Traversal::SingleRay`] is obvhs's single-ray traversal, kept as a reference;
 //! - [`MeshBvh::render`]: per-pixel face id, depth and barycentrics ([`Render`]), from which RGB,
 //!   masks, part labels and exact optical flow follow ([`Render::interpolate`]).
@@ -49,5 +50,6 @@ pub use mesh::{BuildQuality, MeshBvh, UpdatePolicy, NO_FACE};
 pub use packet::simd_name;
 pub use render::{Intrinsics, Render};
 pub use visibility::{
-    vertex_visibility, visibility_batch, BatchOptions, Traversal, Visibility, DEFAULT_EPS,
+    vertex_visibility, visibility_batch, BatchOptions, FrameTrees, Traversal, Visibility,
+    DEFAULT_EPS,
 };

@@ -277,18 +277,14 @@ impl Default for BatchOptions {
     }
 }
 
-/// Facet and vertex visibility of a batch of frames of one mesh (camera frame, camera at the
-/// origin): `frames[b]` holds frame `b`'s vertices. Frames are split into contiguous runs, one
-/// per rayon task; a task builds the BVH for its first frame and updates it (refit or rebuild
-/// per `options.policy`) for the following, nearby frames. A single frame parallelises over
-/// rays instead.
-pub fn visibility_batch(
+/// Checks a batch's settings and shapes; returns the vertex count per frame (0 when empty).
+fn check_batch(
     frames: &[&[[f32; 3]]],
     faces: &[[u32; 3]],
     options: &BatchOptions,
-) -> Result<Vec<Visibility>> {
+) -> Result<usize> {
     check_eps(options.eps)?;
-    let Some(first) = frames.first() else { return Ok(Vec::new()) };
+    let Some(first) = frames.first() else { return Ok(0) };
     let nv = first.len();
     check_faces(faces, nv)?;
     for f in frames.iter() {
@@ -300,28 +296,54 @@ pub fn visibility_batch(
             });
         }
     }
+    Ok(nv)
+}
+
+/// One frame's facet and vertex visibility on its (built or updated) tree, rays in parallel or
+/// on the calling thread.
+fn frame_visibility(
+    bvh: &MeshBvh,
+    eps: f32,
+    parallel_rays: bool,
+    v: &mut Visibility,
+) -> Result<()> {
+    let (faces, nv) = (bvh.faces(), bvh.num_vertices());
+    v.facets.resize(faces.len(), false);
+    v.vertices.resize(nv, false);
+    if parallel_rays {
+        bvh.facet_visibility(eps, &mut v.facets)?;
+    } else {
+        bvh.facet_visibility_serial(eps, &mut v.facets)?;
+    }
+    vertex_visibility(faces, &v.facets, &mut v.vertices)
+}
+
+/// Facet and vertex visibility of a batch of frames of one mesh (camera frame, camera at the
+/// origin): `frames[b]` holds frame `b`'s vertices. Frames are split into contiguous runs, one
+/// per rayon task; a task builds the BVH for its first frame and updates it (refit or rebuild
+/// per `options.policy`) for the following, nearby frames. A single frame parallelises over
+/// rays instead. For the same frames evaluated again and again (an iterative solver), see
+/// [`FrameTrees`].
+pub fn visibility_batch(
+    frames: &[&[[f32; 3]]],
+    faces: &[[u32; 3]],
+    options: &BatchOptions,
+) -> Result<Vec<Visibility>> {
+    check_batch(frames, faces, options)?;
+    if frames.is_empty() {
+        return Ok(Vec::new());
+    }
     let run = |vis: &mut [Visibility], frames: &[&[[f32; 3]]], parallel_rays: bool| -> Result<()> {
         let mut bvh: Option<MeshBvh> = None;
         for (v, verts) in vis.iter_mut().zip(frames) {
-            match &mut bvh {
-                None => bvh = Some(MeshBvh::build(verts, faces)?),
+            let b = match &mut bvh {
                 Some(b) => {
                     b.update(verts, options.policy)?;
+                    b
                 }
-            }
-            let b = bvh.as_ref().ok_or(VisibilityError::BadSetting {
-                setting: "frames",
-                value: 0.0,
-                expected: "internal: BVH missing",
-            })?;
-            v.facets.resize(faces.len(), false);
-            v.vertices.resize(nv, false);
-            if parallel_rays {
-                b.facet_visibility(options.eps, &mut v.facets)?;
-            } else {
-                b.facet_visibility_serial(options.eps, &mut v.facets)?;
-            }
-            vertex_visibility(faces, &v.facets, &mut v.vertices)?;
+                None => bvh.insert(MeshBvh::build(verts, faces)?),
+            };
+            frame_visibility(b, options.eps, parallel_rays, v)?;
         }
         Ok(())
     };
@@ -334,4 +356,71 @@ pub fn visibility_batch(
     let per = frames.len().div_ceil(threads);
     out.par_chunks_mut(per).zip(frames.par_chunks(per)).try_for_each(|(v, f)| run(v, f, false))?;
     Ok(out)
+}
+
+/// One BVH per frame slot, kept between calls: for a solver that evaluates the same frames
+/// again every step with slightly moved meshes, where slot `b` always holds frame `b`. Each
+/// call updates slot `b`'s tree to `frames[b]` (refit, or rebuild when `options.policy` says
+/// so); a tree is built only for a new slot or a new mesh topology. The visible sets are those
+/// of [`visibility_batch`]; what differs is the cost: no builds after the first call, and
+/// refits over one step's motion instead of from frame to frame.
+///
+/// ```
+/// use mocap_visibility::{shapes, BatchOptions, FrameTrees};
+///
+/// let mesh = shapes::capsule_body(3.0, 1);
+/// let mut trees = FrameTrees::default();
+/// for step in 0..3 {
+///     // Two frames, moved a little each step.
+///     let moved: Vec<Vec<[f32; 3]>> = (0..2)
+///         .map(|b| mesh.vertices.iter().map(|p| [p[0] + 0.01 * (step + b) as f32, p[1], p[2]]).collect())
+///         .collect();
+///     let frames: Vec<&[[f32; 3]]> = moved.iter().map(|f| f.as_slice()).collect();
+///     let vis = trees.visibility(&frames, &mesh.faces, &BatchOptions::default())?;
+///     assert_eq!(vis.len(), 2);
+/// }
+/// assert_eq!(trees.builds(), 2); // one per slot, at the first step
+/// # Ok::<(), mocap_visibility::VisibilityError>(())
+/// ```
+#[derive(Debug, Clone, Default)]
+pub struct FrameTrees {
+    trees: Vec<MeshBvh>,
+    builds: usize,
+}
+
+impl FrameTrees {
+    /// Facet and vertex visibility of `frames` (as [`visibility_batch`]), slot `b` updating the
+    /// tree it kept from the previous call. Frames run in parallel, one per rayon task; a
+    /// single frame parallelises over rays.
+    pub fn visibility(
+        &mut self,
+        frames: &[&[[f32; 3]]],
+        faces: &[[u32; 3]],
+        options: &BatchOptions,
+    ) -> Result<Vec<Visibility>> {
+        check_batch(frames, faces, options)?;
+        // Trees of another topology (or beyond the batch) are dropped; missing ones are built.
+        self.trees.truncate(frames.len());
+        self.trees.retain(|t| t.faces() == faces && t.num_vertices() == frames[0].len());
+        let kept = self.trees.len();
+        let built = frames[kept..].par_iter().map(|v| MeshBvh::build(v, faces));
+        self.trees.extend(built.collect::<Result<Vec<_>>>()?);
+        let mut out = vec![Visibility::default(); frames.len()];
+        let parallel_rays = frames.len() == 1;
+        let one = |(b, (tree, v)): (usize, (&mut MeshBvh, &mut Visibility))| -> Result<bool> {
+            let rebuilt = b < kept && tree.update(frames[b], options.policy)?;
+            frame_visibility(tree, options.eps, parallel_rays, v)?;
+            Ok(rebuilt)
+        };
+        let rebuilt = self.trees.par_iter_mut().zip(out.par_iter_mut()).enumerate().map(one);
+        let rebuilt = rebuilt.collect::<Result<Vec<bool>>>()?;
+        self.builds += frames.len() - kept + rebuilt.iter().filter(|&&r| r).count();
+        Ok(out)
+    }
+
+    /// How many trees these calls have built: for new slots or a new topology, and the
+    /// rebuilds `options.policy` chose.
+    pub fn builds(&self) -> usize {
+        self.builds
+    }
 }

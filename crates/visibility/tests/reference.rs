@@ -9,8 +9,8 @@ use mocap_visibility::brute::{
 };
 use mocap_visibility::shapes::{capsule, capsule_body, TriMesh};
 use mocap_visibility::{
-    vertex_visibility, visibility_batch, BatchOptions, Intrinsics, MeshBvh, UpdatePolicy,
-    DEFAULT_EPS, NO_FACE,
+    vertex_visibility, visibility_batch, BatchOptions, FrameTrees, Intrinsics, MeshBvh,
+    UpdatePolicy, DEFAULT_EPS, NO_FACE,
 };
 
 fn lcg(seed: &mut u64) -> f32 {
@@ -270,6 +270,46 @@ fn refit_and_rebuild_agree_and_batch_matches_single_frames() {
             assert_eq!(o.vertices, v);
         }
     }
+}
+
+#[test]
+fn frame_trees_match_fresh_trees_over_solver_steps() {
+    let base = capsule_body(3.0, 1);
+    // Three frames, each turning a little further every "solver step".
+    let pose = |frame: usize, step: usize| -> Vec<[f32; 3]> {
+        let a = 0.3 * frame as f32 + 0.05 * step as f32;
+        let (s, c) = a.sin_cos();
+        let turn =
+            |v: &[f32; 3]| [c * v[0] + s * (v[2] - 3.0), v[1], -s * v[0] + c * (v[2] - 3.0) + 3.0];
+        base.vertices.iter().map(turn).collect()
+    };
+    for policy in [UpdatePolicy::Refit, UpdatePolicy::default(), UpdatePolicy::Rebuild] {
+        let mut trees = FrameTrees::default();
+        for step in 0..4 {
+            let frames: Vec<Vec<[f32; 3]>> = (0..3).map(|f| pose(f, step)).collect();
+            let refs: Vec<&[[f32; 3]]> = frames.iter().map(|f| f.as_slice()).collect();
+            let opts = BatchOptions { eps: DEFAULT_EPS, policy };
+            let kept = trees.visibility(&refs, &base.faces, &opts).unwrap();
+            let fresh = visibility_batch(&refs, &base.faces, &opts).unwrap();
+            assert_eq!(kept, fresh, "step {step}, {policy:?}");
+        }
+        let builds = trees.builds();
+        match policy {
+            UpdatePolicy::Refit => assert_eq!(builds, 3, "one build per slot"),
+            UpdatePolicy::Rebuild => assert_eq!(builds, 12, "a rebuild per slot and step"),
+            _ => assert!((3..=12).contains(&builds)),
+        }
+    }
+    // One frame (rays in parallel), then a new topology: its slot is rebuilt.
+    let mut trees = FrameTrees::default();
+    let opts = BatchOptions::default();
+    let one = trees.visibility(&[base.vertices.as_slice()], &base.faces, &opts).unwrap();
+    assert_eq!(one, visibility_batch(&[base.vertices.as_slice()], &base.faces, &opts).unwrap());
+    let other = capsule([0.0, -0.3, 4.0], [0.0, 0.3, 4.0], 0.2, 12, 3, 4);
+    trees.visibility(&[other.vertices.as_slice()], &other.faces, &opts).unwrap();
+    assert_eq!(trees.builds(), 2);
+    // Bad input is an error, as for the batch.
+    assert!(trees.visibility(&[&other.vertices[1..]], &other.faces, &opts).is_err());
 }
 
 #[test]
