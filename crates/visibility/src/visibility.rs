@@ -64,7 +64,9 @@ impl MeshBvh {
     /// chunks of 1024 facets. The answer does not depend on the traversal: each (ray,
     /// triangle) decision is the same f32 test, and box tests are conservative, so the result
     /// equals the exhaustive scan [`crate::brute::exhaustive_facet_visibility_f32`] (tested;
-    /// in principle a grazing ray with a badly rounded hit distance could differ).
+    /// a grazing ray with a badly rounded hit distance can differ: on the posed body during
+    /// a demo optimisation, about one frame in 400 differed on 1-3 of 13776 facets between a
+    /// refitted and a freshly built tree).
     pub fn facet_visibility(&self, eps: f32, out: &mut [bool]) -> Result<()> {
         self.facet_visibility_with(eps, Traversal::Packet, true, out)
     }
