@@ -32,22 +32,24 @@ pub fn read_config(path: &Path) -> Result<NetConfig, NetError> {
     config_of(path, &bytes)
 }
 
-fn config_of(path: &Path, bytes: &[u8]) -> Result<NetConfig, NetError> {
+/// The metadata of a checkpoint of this format (the `format` entry checked).
+fn metadata_of(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>, NetError> {
     let (_, meta) = SafeTensors::read_metadata(bytes)
         .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
     let info = meta
         .metadata()
-        .as_ref()
+        .clone()
         .ok_or_else(|| ck_err(path, "no metadata (expected `format` and `config`)"))?;
     match info.get("format") {
-        Some(f) if f == FORMAT => {}
+        Some(f) if f == FORMAT => Ok(info),
         other => {
-            return Err(ck_err(
-                path,
-                format!("metadata `format` is {other:?}, expected \"{FORMAT}\""),
-            ))
+            Err(ck_err(path, format!("metadata `format` is {other:?}, expected \"{FORMAT}\"")))
         }
     }
+}
+
+fn config_of(path: &Path, bytes: &[u8]) -> Result<NetConfig, NetError> {
+    let info = metadata_of(path, bytes)?;
     let cfg = info.get("config").ok_or_else(|| ck_err(path, "metadata has no `config`"))?;
     serde_json::from_str(cfg).map_err(|e| ck_err(path, format!("metadata `config`: {e}")))
 }
@@ -199,9 +201,7 @@ impl Regressor {
         let st = SafeTensors::deserialize(bytes)
             .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
         let step = if optimizer {
-            let (_, meta) = SafeTensors::read_metadata(bytes)
-                .map_err(|e| ck_err(path, format!("not a safetensors file: {e}")))?;
-            let info = meta.metadata().clone().unwrap_or_default();
+            let info = metadata_of(path, bytes)?;
             if info.get("optimizer").map(String::as_str) != Some("true") {
                 return Err(NetError::NoOptimizerState { path: path.to_path_buf() });
             }
