@@ -10,6 +10,7 @@
 use crate::error::{GraphError, ResultExt};
 use crate::nodes::{source, Node, Step};
 use crate::ports::{Grad, Inputs, Port, Value};
+use crate::profile::Profile;
 use crate::registry::{BuildContext, Built, Facts, Role};
 use crate::sample::{Params, Sample};
 use crate::schema::NodeKind;
@@ -80,6 +81,8 @@ pub(crate) struct Graph {
     source_impl: Option<Box<dyn Source>>,
     /// Whether a node feeds a loss or a sink (others are skipped).
     live: Vec<bool>,
+    /// Per-stage timing of the steps, when profiling ([`Graph::enable_profile`]).
+    profile: Option<Profile>,
 }
 
 impl Graph {
@@ -151,7 +154,19 @@ impl Graph {
             source_outputs,
             source_impl,
             live,
+            profile: None,
         })
+    }
+
+    /// Times every node's forward and backward pass in [`Graph::step`] from now on.
+    pub(crate) fn enable_profile(&mut self) {
+        let kinds = self.kinds.iter().map(|k| k.name().to_string()).collect();
+        self.profile = Some(Profile::new(self.ids.clone(), kinds));
+    }
+
+    /// The timing record, if profiling.
+    pub(crate) fn profile(&self) -> Option<&Profile> {
+        self.profile.as_ref()
     }
 
     /// The source, to start its thread (once).
@@ -178,6 +193,9 @@ impl Graph {
     }
 
     pub(crate) fn begin_sequence(&mut self, seed: u64) -> Result<(), GraphError> {
+        if let Some(p) = &mut self.profile {
+            p.begin_sequence();
+        }
         for (id, n) in self.nodes_mut() {
             n.begin_sequence(seed).with_context(|| format!("node `{id}`"))?;
         }
@@ -215,9 +233,17 @@ impl Graph {
         step: &mut Step<'_>,
         backward: bool,
     ) -> Result<Vec<(usize, f64)>, GraphError> {
+        // Only optimisation steps are timed (evaluation passes have no backward).
+        let t0 = std::time::Instant::now();
+        if let (Some(p), true) = (&mut self.profile, backward) {
+            p.begin_step();
+        }
         let (store, losses) = self.forward(batch, step)?;
         if backward {
             self.backward(step, &store, None)?;
+            if let Some(p) = &mut self.profile {
+                p.end_step(t0.elapsed());
+            }
         }
         Ok(losses)
     }
@@ -251,9 +277,13 @@ impl Graph {
             let kind = self.kinds[i].name();
             let _span = tracing::debug_span!("forward", node = id.as_str()).entered();
             let Slot::Node(node) = &mut self.slots[i] else { continue };
+            let t0 = std::time::Instant::now();
             let outs = node
                 .forward(step, &inputs)
                 .with_context(|| format!("node `{id}` ({kind}) forward"))?;
+            if let Some(p) = &mut self.profile {
+                p.add(i, 0, t0.elapsed());
+            }
             for (port, v) in outs {
                 if let Value::Loss(l) = v {
                     if !l.is_finite() {
@@ -311,9 +341,13 @@ impl Graph {
             let kind = self.kinds[i].name();
             let _span = tracing::debug_span!("backward", node = id.as_str()).entered();
             let Slot::Node(node) = &mut self.slots[i] else { continue };
+            let t0 = std::time::Instant::now();
             let gin = node
                 .backward(step, &inputs, &mine)
                 .with_context(|| format!("node `{id}` ({kind}) backward"))?;
+            if let Some(p) = &mut self.profile {
+                p.add(i, 1, t0.elapsed());
+            }
             for (port, g) in gin {
                 let Some(&(_, from, fport)) = self.inputs[i].iter().find(|(to, _, _)| *to == port)
                 else {

@@ -44,6 +44,10 @@ pub struct RunOptions {
     /// (per group), its cosine with the direction to the ground truth and with the other losses'
     /// gradients. Costs one extra backward pass per loss at those iterations.
     pub diagnose: bool,
+    /// Time every node's forward and backward pass in the schedule's optimisation steps and
+    /// write `timing.json` and `timing.md` (median and minimum per stage; see
+    /// `graph-run --profile`). Evaluation passes are not timed.
+    pub profile: bool,
 }
 
 /// What a run produced.
@@ -129,6 +133,9 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
     write_pipeline(p, out, &facts)?;
 
     let mut graph = Graph::build(p, out, &facts)?;
+    if opts.profile {
+        graph.enable_profile();
+    }
     let model = model_of(&facts)?;
     tracing::info!(pipeline = %p.name, source = %facts.describe, "running");
     let stream = graph.take_source()?.start(SourceOptions {
@@ -456,6 +463,10 @@ impl Run<'_> {
                 &out.join("diagnostics.md"),
                 diagnostics_table(&self.diagnostics).as_bytes(),
             )?;
+        }
+        if let Some(prof) = self.graph.profile().filter(|p| !p.is_empty()) {
+            write_json(&out.join("timing.json"), prof)?;
+            write_atomic(&out.join("timing.md"), prof.markdown().as_bytes())?;
         }
         let curves = self.rec.curves();
         write_json(&out.join("curves.json"), &curves)?;

@@ -25,6 +25,10 @@ struct Args {
     /// Record per-loss gradient diagnostics (`diagnostics.json`, `diagnostics.md`).
     #[arg(long)]
     diagnose: bool,
+    /// Time each node's forward and backward pass in the optimisation steps: writes
+    /// `timing.json` and `timing.md` (median and minimum per stage) and prints the table.
+    #[arg(long)]
+    profile: bool,
     /// Override a setting: `--set seg.weight=10`, `--set schedule.iterations=300` (RON values;
     /// applied after the file's own `extends` overrides; for a suite, to every stage that has
     /// the node).
@@ -112,7 +116,7 @@ fn run() -> Result<()> {
                 .with_filter(filter()),
         )
         .init();
-    let opts = RunOptions { progress: !args.quiet, diagnose: args.diagnose };
+    let opts = RunOptions { progress: !args.quiet, diagnose: args.diagnose, profile: args.profile };
     let start = std::time::Instant::now();
     match job {
         Job::One(p) => {
@@ -122,6 +126,11 @@ fn run() -> Result<()> {
             }
             for (k, v) in &s.losses {
                 println!("loss {k}: {v:.4}");
+            }
+            if args.profile {
+                if let Ok(md) = std::fs::read_to_string(args.out.join("timing.md")) {
+                    print!("{md}");
+                }
             }
         }
         Job::Sweep => {
