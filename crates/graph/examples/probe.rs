@@ -18,7 +18,7 @@ fn main() -> Result<()> {
     let NodeKind::SyntheticSequences(s) = &kind else { anyhow::bail!("data is not synthetic") };
     let stream = sources::start(
         &kind,
-        SourceOptions { seed: p.spec.seed, depth: 5.0, crop: 64, model: None },
+        SourceOptions { seed: p.spec.seed, depth: 5.0, crop: 64, model: None, shard: None },
     )?;
     let mut cfg = GeneratorConfig::preset(Preset::SurrealTest).without_noise();
     cfg.num_frames = s.frames;

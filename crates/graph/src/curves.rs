@@ -4,8 +4,29 @@
 
 use crate::engine::Graph;
 use crate::nodes::SinkState;
+use crate::shard::Exact;
 use crate::writers::Curve;
 use std::collections::HashMap;
+
+/// One addition to the curves, as a sharded run records it ([`crate::shard`]): replaying a
+/// run's events in sequence order gives the unsharded run's curves and final losses exactly.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub(crate) enum Event {
+    /// One optimisation step of a sequence: each loss by its position among the loss nodes,
+    /// and the mean per-joint error of the step's frames when the Metrics node measured it.
+    Step { sequence: usize, it: usize, losses: Vec<(usize, Exact)>, error: Option<Exact> },
+    /// One final evaluation chunk's losses.
+    Final { sequence: usize, losses: Vec<(usize, Exact)> },
+}
+
+impl Event {
+    /// The sequence the event belongs to.
+    pub(crate) fn sequence(&self) -> usize {
+        match self {
+            Event::Step { sequence, .. } | Event::Final { sequence, .. } => *sequence,
+        }
+    }
+}
 
 /// Running sums of a curve over sequences.
 #[derive(Default)]
@@ -46,11 +67,14 @@ pub(crate) struct Recorder {
     total_curve: CurveAcc,
     error_curve: CurveAcc,
     final_losses: Vec<(f64, usize)>,
+    /// The sequence being recorded.
+    sequence: usize,
+    /// Every addition, when kept ([`Recorder::keep_log`]).
+    log: Option<Vec<Event>>,
 }
 
 impl Recorder {
     pub(crate) fn new(graph: &Graph) -> Self {
-        let loss_ids = graph.loss_ids();
         let loss_pos = graph
             .kinds
             .iter()
@@ -59,38 +83,90 @@ impl Recorder {
             .enumerate()
             .map(|(j, (i, _))| (i, j))
             .collect();
+        Self { loss_pos, ..Self::with_ids(graph.loss_ids()) }
+    }
+
+    fn with_ids(loss_ids: Vec<String>) -> Self {
         Self {
             loss_curves: loss_ids.iter().map(|_| CurveAcc::default()).collect(),
             final_losses: vec![(0.0, 0); loss_ids.len()],
             loss_ids,
-            loss_pos,
+            loss_pos: HashMap::new(),
             total_curve: CurveAcc::default(),
             error_curve: CurveAcc::default(),
+            sequence: 0,
+            log: None,
         }
+    }
+
+    /// The curves of recorded events (those of several shards, in sequence order).
+    pub(crate) fn replay(loss_ids: Vec<String>, events: &[Event]) -> Self {
+        let mut rec = Self::with_ids(loss_ids);
+        for e in events {
+            rec.apply(e.clone());
+        }
+        rec
+    }
+
+    /// Keeps every addition from now on ([`Recorder::log`]).
+    pub(crate) fn keep_log(&mut self) {
+        self.log = Some(Vec::new());
+    }
+
+    /// The kept additions (empty unless [`Recorder::keep_log`] was called).
+    pub(crate) fn log(&self) -> &[Event] {
+        self.log.as_deref().unwrap_or(&[])
+    }
+
+    /// The sequence the next additions belong to.
+    pub(crate) fn begin_sequence(&mut self, sequence: usize) {
+        self.sequence = sequence;
     }
 
     /// Records one optimisation step into the curves.
     pub(crate) fn record(&mut self, it: usize, losses: &[(usize, f64)], sinks: &mut SinkState) {
-        let mut total = 0.0;
-        for &(i, v) in losses {
-            self.loss_curves[self.loss_pos[&i]].add(it, v);
-            total += v;
-        }
-        self.total_curve.add(it, total);
-        if !sinks.frame_errors.is_empty() {
+        let losses = losses.iter().map(|&(i, v)| (self.loss_pos[&i], Exact(v))).collect();
+        let error = if sinks.frame_errors.is_empty() {
+            None
+        } else {
             let m: f64 = sinks.frame_errors.iter().map(|e| e.2.per_joint_mm).sum::<f64>()
                 / sinks.frame_errors.len() as f64;
-            self.error_curve.add(it, m);
             sinks.frame_errors.clear();
-        }
+            Some(Exact(m))
+        };
+        self.apply(Event::Step { sequence: self.sequence, it, losses, error });
     }
 
     /// Adds losses into the final means.
     pub(crate) fn add_final(&mut self, losses: &[(usize, f64)]) {
-        for &(i, v) in losses {
-            let e = &mut self.final_losses[self.loss_pos[&i]];
-            e.0 += v;
-            e.1 += 1;
+        let losses = losses.iter().map(|&(i, v)| (self.loss_pos[&i], Exact(v))).collect();
+        self.apply(Event::Final { sequence: self.sequence, losses });
+    }
+
+    /// The one place the curves and final means accumulate.
+    fn apply(&mut self, e: Event) {
+        match &e {
+            Event::Step { it, losses, error, .. } => {
+                let mut total = 0.0;
+                for &(j, Exact(v)) in losses {
+                    self.loss_curves[j].add(*it, v);
+                    total += v;
+                }
+                self.total_curve.add(*it, total);
+                if let Some(Exact(m)) = error {
+                    self.error_curve.add(*it, *m);
+                }
+            }
+            Event::Final { losses, .. } => {
+                for &(j, Exact(v)) in losses {
+                    let f = &mut self.final_losses[j];
+                    f.0 += v;
+                    f.1 += 1;
+                }
+            }
+        }
+        if let Some(log) = &mut self.log {
+            log.push(e);
         }
     }
 

@@ -176,6 +176,9 @@ pub enum GraphError {
     /// The pipeline cannot run as built (settings that contradict each other or the data).
     #[error("{0}")]
     Invalid(String),
+    /// A bad `--shard` or a set of shards that cannot be merged.
+    #[error(transparent)]
+    Shard(#[from] crate::shard::ShardError),
 }
 
 impl GraphError {

@@ -56,6 +56,7 @@ pub mod registry;
 pub mod run;
 pub mod sample;
 pub mod schema;
+pub mod shard;
 mod source;
 pub mod sources;
 pub mod suite;

@@ -44,6 +44,9 @@ pub struct RunOptions {
     /// (per group), its cosine with the direction to the ground truth and with the other losses'
     /// gradients. Costs one extra backward pass per loss at those iterations.
     pub diagnose: bool,
+    /// Run only this shard of the sequences, into `out/shard-K-of-N/`
+    /// ([`crate::shard`]; `graph-run merge` combines the shards). Not for `Train`.
+    pub shard: Option<crate::shard::Shard>,
 }
 
 /// What a run produced.
@@ -122,9 +125,29 @@ struct Run<'a> {
 }
 
 /// Runs a validated pipeline, writing everything under `out`.
+///
+/// With [`RunOptions::shard`] the run covers that shard's sequences and writes into
+/// `out/shard-K-of-N/` (see [`crate::shard`]).
 pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSummary, GraphError> {
     let start = std::time::Instant::now();
+    let shard_out;
+    let out = match opts.shard {
+        None => out,
+        Some(shard) => {
+            crate::shard::check_shardable(p)?;
+            shard_out = out.join(shard.folder());
+            &shard_out
+        }
+    };
     std::fs::create_dir_all(out).map_err(|e| GraphError::io("creating", out, e))?;
+    if opts.shard.is_some() {
+        // A record left by an earlier run of this shard would vouch for outputs this run has
+        // not written yet.
+        let record = out.join(crate::shard::RECORD);
+        if record.exists() {
+            std::fs::remove_file(&record).map_err(|e| GraphError::io("removing", &record, e))?;
+        }
+    }
     let facts = RunFacts::of(p);
     write_pipeline(p, out, &facts)?;
 
@@ -136,21 +159,25 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         depth: facts.depth,
         crop: facts.crop as u32,
         model: Some(model.clone()),
+        shard: opts.shard,
     })?;
+    // The shard's sequences (the sources skip the others; this guards any that does not).
+    let mine = |s: &Result<SequenceSamples, GraphError>| match (opts.shard, s) {
+        (Some(shard), Ok(seq)) => shard.contains(seq.index),
+        _ => true,
+    };
     let sinks =
         SinkState { out: out.to_path_buf(), known_focal: facts.known_focal, ..Default::default() };
-    let rec = Recorder::new(&graph);
-    let mut run = Run {
-        p,
-        out,
-        opts,
-        graph,
-        model,
-        sinks,
-        rec,
-        diagnostics: Vec::new(),
-        sequences: facts.sequences,
+    let mut rec = Recorder::new(&graph);
+    if opts.shard.is_some() {
+        rec.keep_log();
+    }
+    let sequences = match opts.shard {
+        Some(shard) => (0..facts.sequences).filter(|&i| shard.contains(i)).count(),
+        None => facts.sequences,
     };
+    let mut run =
+        Run { p, out, opts, graph, model, sinks, rec, diagnostics: Vec::new(), sequences };
     let schedule_name = match &p.spec.schedule {
         Schedule::Train { epochs, batch, learning_rate, final_learning_rate } => {
             let mut seqs: Vec<SequenceSamples> = Vec::new();
@@ -173,7 +200,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 pairs_per_batch: Some(*pairs_per_batch),
             };
             let pb = progress(opts.progress, (run.sequences * iterations) as u64, "adapt");
-            for seq in stream.iter() {
+            for seq in stream.iter().filter(mine) {
                 run.fit_sequence(&seq?, &fit, &pb)?;
             }
             pb.finish_and_clear();
@@ -188,7 +215,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 pairs_per_batch: None,
             };
             let pb = progress(opts.progress, (run.sequences * iterations) as u64, "optimize");
-            for seq in stream.iter() {
+            for seq in stream.iter().filter(mine) {
                 run.fit_sequence(&seq?, &fit, &pb)?;
             }
             pb.finish_and_clear();
@@ -196,7 +223,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         }
         Schedule::Evaluate => {
             let pb = progress(opts.progress, run.sequences as u64, "evaluate");
-            for seq in stream.iter() {
+            for seq in stream.iter().filter(mine) {
                 run.evaluate_only(&seq?)?;
                 pb.inc(1);
             }
@@ -341,6 +368,7 @@ impl Run<'_> {
         pb: &ProgressBar,
     ) -> Result<(), GraphError> {
         self.sinks.sequence_names.insert(seq.index, seq.name.clone());
+        self.rec.begin_sequence(seq.index);
         let _span = tracing::info_span!("sequence", name = seq.name.as_str()).entered();
         let seed = self.sequence_seed(seq.index);
         self.graph.begin_sequence(seed)?;
@@ -395,6 +423,7 @@ impl Run<'_> {
     /// The Evaluate schedule on one sequence.
     fn evaluate_only(&mut self, seq: &SequenceSamples) -> Result<(), GraphError> {
         self.sinks.sequence_names.insert(seq.index, seq.name.clone());
+        self.rec.begin_sequence(seq.index);
         let seed = self.sequence_seed(seq.index);
         self.graph.begin_sequence(seed)?;
         if self.opts.diagnose {
@@ -451,59 +480,12 @@ impl Run<'_> {
     ) -> Result<RunSummary, GraphError> {
         let (p, out) = (self.p, self.out);
         if self.opts.diagnose && !self.diagnostics.is_empty() {
-            write_json(&out.join("diagnostics.json"), &self.diagnostics)?;
-            write_atomic(
-                &out.join("diagnostics.md"),
-                diagnostics_table(&self.diagnostics).as_bytes(),
-            )?;
+            write_diagnostics(out, &self.diagnostics)?;
         }
         let curves = self.rec.curves();
-        write_json(&out.join("curves.json"), &curves)?;
-        if p.spec.plots {
-            let n = curves.len();
-            plot(
-                &out.join("plots").join("loss.png"),
-                &format!("{}: loss", p.name),
-                "loss",
-                &curves[..n - 1],
-            )?;
-            if !curves[n - 1].points.is_empty() {
-                plot(
-                    &out.join("plots").join("error.png"),
-                    &format!("{}: per-joint error of the optimised frames", p.name),
-                    "per-joint error (mm)",
-                    &curves[n - 1..],
-                )?;
-            }
-        }
-        let metrics = if self.sinks.evaluated.is_empty() {
-            None
-        } else {
-            let sinks = &self.sinks;
-            let per_frame: Vec<_> = sinks.evaluated.iter().map(|e| e.2).collect();
-            let m = MethodMetrics::average(&p.name, &per_frame);
-            let frames_json: Vec<_> = sinks
-                .evaluated
-                .iter()
-                .map(|(s, f, e)| serde_json::json!({"sequence": sinks.sequence_names.get(s), "frame": f, "errors": e}))
-                .collect();
-            write_json(&out.join("frames.json"), &frames_json)?;
-            write_json(&out.join("metrics.json"), &[&m])?;
-            write_atomic(
-                &out.join("metrics.md"),
-                markdown_table(std::slice::from_ref(&m)).as_bytes(),
-            )?;
-            tracing::info!(
-                method = %m.method,
-                surface_mm = m.surface_mm,
-                per_joint_mm = m.per_joint_mm,
-                recon_mm = m.recon_mm,
-                pa_mpjpe_mm = m.pa_mpjpe_mm,
-                frames = m.frames,
-                "metrics"
-            );
-            Some(m)
-        };
+        write_curves(out, &p.name, p.spec.plots, &curves)?;
+        let metrics =
+            write_metrics(out, &p.name, &self.sinks.evaluated, &self.sinks.sequence_names)?;
         let depth = RunFacts::of(p).depth;
         self.graph.finish(&mut self.sinks, &self.model, depth)?;
         let summary = RunSummary {
@@ -516,8 +498,99 @@ impl Run<'_> {
             seconds: start.elapsed().as_secs_f64(),
         };
         write_json(&out.join("summary.json"), &summary)?;
+        if let Some(shard) = self.opts.shard {
+            // Last: the record marks the shard as finished.
+            let facts = RunFacts::of(p);
+            let info = crate::shard::RunInfo {
+                method: p.name.clone(),
+                schedule: schedule.into(),
+                plots: p.spec.plots,
+                params: p.spec.nodes.values().any(|n| n.kind.name() == "ParamWriter"),
+                depth: facts.depth.to_bits(),
+                known_focal: facts.known_focal.map(f32::to_bits),
+                body_model: facts.body_model.clone(),
+                loss_ids: self.graph.loss_ids(),
+            };
+            crate::shard::ShardRecord::of(
+                shard,
+                &p.text,
+                info,
+                &self.sinks,
+                &self.rec,
+                &self.diagnostics,
+                self.opts.diagnose,
+                summary.seconds,
+            )
+            .write(out)?;
+        }
         Ok(summary)
     }
+}
+
+/// `diagnostics.json` and `diagnostics.md`.
+pub(crate) fn write_diagnostics(out: &Path, d: &[Diagnostic]) -> Result<(), GraphError> {
+    write_json(&out.join("diagnostics.json"), d)?;
+    write_atomic(&out.join("diagnostics.md"), diagnostics_table(d).as_bytes())
+}
+
+/// `curves.json` and, when the pipeline plots, `plots/loss.png` and `plots/error.png`.
+pub(crate) fn write_curves(
+    out: &Path,
+    name: &str,
+    plots: bool,
+    curves: &[Curve],
+) -> Result<(), GraphError> {
+    write_json(&out.join("curves.json"), curves)?;
+    if plots {
+        let n = curves.len();
+        plot(
+            &out.join("plots").join("loss.png"),
+            &format!("{name}: loss"),
+            "loss",
+            &curves[..n - 1],
+        )?;
+        if !curves[n - 1].points.is_empty() {
+            plot(
+                &out.join("plots").join("error.png"),
+                &format!("{name}: per-joint error of the optimised frames"),
+                "per-joint error (mm)",
+                &curves[n - 1..],
+            )?;
+        }
+    }
+    Ok(())
+}
+
+/// The metrics of the evaluated frames (`(sequence, frame, errors)` in the order they were
+/// evaluated): `frames.json`, `metrics.json`, `metrics.md`; `None` when no frame was evaluated.
+pub(crate) fn write_metrics(
+    out: &Path,
+    name: &str,
+    evaluated: &[(usize, usize, crate::metrics::FrameErrors)],
+    names: &HashMap<usize, String>,
+) -> Result<Option<MethodMetrics>, GraphError> {
+    if evaluated.is_empty() {
+        return Ok(None);
+    }
+    let per_frame: Vec<_> = evaluated.iter().map(|e| e.2).collect();
+    let m = MethodMetrics::average(name, &per_frame);
+    let frames_json: Vec<_> = evaluated
+        .iter()
+        .map(|(s, f, e)| serde_json::json!({"sequence": names.get(s), "frame": f, "errors": e}))
+        .collect();
+    write_json(&out.join("frames.json"), &frames_json)?;
+    write_json(&out.join("metrics.json"), &[&m])?;
+    write_atomic(&out.join("metrics.md"), markdown_table(std::slice::from_ref(&m)).as_bytes())?;
+    tracing::info!(
+        method = %m.method,
+        surface_mm = m.surface_mm,
+        per_joint_mm = m.per_joint_mm,
+        recon_mm = m.recon_mm,
+        pa_mpjpe_mm = m.pa_mpjpe_mm,
+        frames = m.frames,
+        "metrics"
+    );
+    Ok(Some(m))
 }
 
 /// The body model: the one a node names, else the built-in model.

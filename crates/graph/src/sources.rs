@@ -37,6 +37,15 @@ pub struct SourceOptions {
     /// The body model of the pipeline (the ground truth of loaded clips is posed with it);
     /// the built-in model when `None`.
     pub model: Option<BodyModel>,
+    /// Produce only this shard's sequences ([`crate::shard`]); all when `None`.
+    pub shard: Option<crate::shard::Shard>,
+}
+
+impl SourceOptions {
+    /// Whether the sequence with this index is to be produced (it is in the shard, if any).
+    pub fn wants(&self, index: usize) -> bool {
+        self.shard.is_none_or(|s| s.contains(index))
+    }
 }
 
 /// A built source node: starts the thread that produces its sequences.

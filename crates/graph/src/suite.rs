@@ -114,12 +114,18 @@ pub fn load_suite_with(
     Ok(LoadedSuite { file: path.to_path_buf(), suite, pipelines })
 }
 
-/// Runs every stage into `out/<stage>` and writes the report.
+/// Runs every stage into `out/<stage>` and writes the report (with [`RunOptions::shard`]: see
+/// [`crate::shard`]).
 pub fn run_suite(
     s: &LoadedSuite,
     out: &Path,
     opts: &RunOptions,
 ) -> Result<Vec<RunSummary>, GraphError> {
+    if let Some(shard) = opts.shard {
+        // Train stages must have finished; the others run this shard (`graph-run merge`
+        // writes the report).
+        return crate::shard::run_suite_shard(s, out, opts, shard);
+    }
     std::fs::create_dir_all(out).map_err(|e| GraphError::io("creating", out, e))?;
     let mut summaries = Vec::new();
     for (stage, p) in s.suite.stages.iter().zip(&s.pipelines) {
@@ -135,7 +141,11 @@ pub fn run_suite(
     Ok(summaries)
 }
 
-fn write_report(s: &LoadedSuite, out: &Path, sums: &[RunSummary]) -> Result<(), GraphError> {
+pub(crate) fn write_report(
+    s: &LoadedSuite,
+    out: &Path,
+    sums: &[RunSummary],
+) -> Result<(), GraphError> {
     let rows: Vec<MethodMetrics> = sums.iter().filter_map(|r| r.metrics.clone()).collect();
     write_json(&out.join("metrics.json"), &rows)?;
     let table = markdown_table(&rows);

@@ -96,6 +96,9 @@ pub fn run_sweep(
         let all: Vec<(String, String)> = base.iter().chain(point).cloned().collect();
         pipelines.push(Pipeline::load_with(file, &all)?);
     }
+    if let Some(shard) = opts.shard {
+        crate::shard::clear_marker(out, shard, crate::shard::SWEEP_MANIFEST)?;
+    }
     let mut rows = Vec::with_capacity(points.len());
     for (k, (point, p)) in points.iter().zip(&pipelines).enumerate() {
         let run = format!("{k:03}");
@@ -104,11 +107,23 @@ pub fn run_sweep(
         let summary = run_pipeline(p, &out.join(&run), opts)
             .map_err(|e| e.context(format!("sweep run {run} ({})", label.join(" "))))?;
         rows.push(SweepRow { run, overrides: point.clone(), summary });
-        // The table so far, so an interrupted sweep keeps its finished rows.
-        write_json(&out.join("sweep.json"), &rows)?;
-        write_atomic(&out.join("sweep.md"), table(axes, &rows).as_bytes())?;
+        // The table so far, so an interrupted sweep keeps its finished rows (a shard's rows
+        // are partial: `graph-run merge` writes the table).
+        if opts.shard.is_none() {
+            write_table(out, axes, &rows)?;
+        }
+    }
+    if let Some(shard) = opts.shard {
+        // Last: the manifest marks the sweep's shard as finished.
+        crate::shard::write_sweep_manifest(file, axes, &points, &pipelines, out, shard)?;
     }
     Ok(rows)
+}
+
+/// `sweep.json` and `sweep.md`.
+pub(crate) fn write_table(out: &Path, axes: &[Axis], rows: &[SweepRow]) -> Result<(), GraphError> {
+    write_json(&out.join("sweep.json"), rows)?;
+    write_atomic(&out.join("sweep.md"), table(axes, rows).as_bytes())
 }
 
 /// The results table (Markdown): a row per run, a column per axis, the metrics and losses.

@@ -49,7 +49,7 @@ fn source_frames<D: NodeDef>(s: &D::Settings) -> SequenceSamples {
     let Built::Source(src) = D::build(s, &ctx(Path::new("."))).unwrap() else {
         panic!("{} is not a source", D::NAME)
     };
-    let opts = SourceOptions { seed: 4, depth: 5.0, crop: CROP as u32, model: None };
+    let opts = SourceOptions { seed: 4, depth: 5.0, crop: CROP as u32, model: None, shard: None };
     src.start(opts).unwrap().recv().unwrap().unwrap()
 }
 
@@ -244,7 +244,7 @@ fn surreal_source_delivers_frames_with_ground_truth() {
     let Built::Source(src) = SurrealClips::build(&missing, &ctx(Path::new("."))).unwrap() else {
         panic!()
     };
-    let opts = SourceOptions { seed: 1, depth: 5.0, crop: 32, model: None };
+    let opts = SourceOptions { seed: 1, depth: 5.0, crop: 32, model: None, shard: None };
     assert!(matches!(src.start(opts), Err(GraphError::Io { .. })));
 }
 

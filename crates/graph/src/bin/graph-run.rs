@@ -1,4 +1,5 @@
 //! `graph-run PIPELINE --out DIR`: validates a pipeline (or a suite of pipelines) and runs it.
+//! `graph-run merge DIR` combines the shards of runs made with `--shard K/N`.
 
 use anyhow::{Context, Result};
 use clap::Parser;
@@ -7,6 +8,9 @@ use std::path::PathBuf;
 use tracing_subscriber::prelude::*;
 
 /// Runs a RON pipeline (or a `Suite` of pipelines) and writes everything under `--out`.
+///
+/// `graph-run merge DIR` combines the shards `DIR/shard-K-of-N/` of a run made with
+/// `--shard K/N` into what the unsharded run writes at `DIR`.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
@@ -37,6 +41,22 @@ struct Args {
     /// Print the table of node kinds (ports, roles) and exit.
     #[arg(long)]
     kinds: bool,
+    /// Run shard K of N (K = 1..=N): the sequences whose index i has i mod N = K-1, written
+    /// into `--out`/shard-K-of-N/; `graph-run merge DIR` combines the shards. Not for Train
+    /// (a suite's Train stages must have finished: see --train-only).
+    #[arg(long, value_name = "K/N")]
+    shard: Option<mocap_graph::shard::Shard>,
+    /// Run only the suite's Train stages (the unsharded part of a sharded suite).
+    #[arg(long, conflicts_with = "shard")]
+    train_only: bool,
+}
+
+/// `graph-run merge DIR`.
+#[derive(Parser, Debug)]
+#[command(name = "graph-run merge")]
+struct MergeArgs {
+    /// The `--out` folder of the sharded run (it holds `shard-K-of-N/` folders).
+    dir: PathBuf,
 }
 
 fn main() {
@@ -51,6 +71,9 @@ fn main() {
 }
 
 fn run() -> Result<()> {
+    if std::env::args_os().nth(1).is_some_and(|a| a == "merge") {
+        return merge(MergeArgs::parse_from(std::env::args_os().skip(1)));
+    }
     let args = Args::parse();
     if args.kinds {
         print!("{}", mocap_graph::kinds_markdown());
@@ -87,13 +110,107 @@ fn run() -> Result<()> {
     } else {
         Job::One(Box::new(Pipeline::parse_with(&text, &pipeline, &overrides)?))
     };
+    if let (Job::One(p), Some(_)) = (&job, args.shard) {
+        mocap_graph::shard::check_shardable(p)?;
+    }
+    anyhow::ensure!(
+        !args.train_only || matches!(job, Job::Suite(_)),
+        "--train-only takes a suite (it runs the suite's Train stages)"
+    );
     if args.check {
         println!("{}: valid", pipeline.display());
         return Ok(());
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let log = std::fs::File::create(args.out.join("run.log")).context("creating run.log")?;
+    // A shard logs into its own folder: the shards of one run share `--out`.
+    let log_dir = match args.shard {
+        Some(s) => args.out.join(s.folder()),
+        None => args.out.clone(),
+    };
+    std::fs::create_dir_all(&log_dir).with_context(|| format!("creating {}", log_dir.display()))?;
+    let log_file = log_dir.join("run.log");
+    let log = std::fs::File::create(&log_file)
+        .with_context(|| format!("creating {}", log_file.display()))?;
+    init_logging(log);
+    let opts = RunOptions { progress: !args.quiet, diagnose: args.diagnose, shard: args.shard };
+    let start = std::time::Instant::now();
+    match job {
+        Job::One(p) => {
+            let s = run_pipeline(&p, &args.out, &opts)?;
+            if let Some(m) = &s.metrics {
+                print!("{}", mocap_graph::metrics::markdown_table(std::slice::from_ref(m)));
+            }
+            for (k, v) in &s.losses {
+                println!("loss {k}: {v:.4}");
+            }
+        }
+        Job::Sweep => {
+            let rows =
+                mocap_graph::sweep::run_sweep(&pipeline, &overrides, &axes, &args.out, &opts)?;
+            print!("{}", mocap_graph::sweep::table(&axes, &rows));
+        }
+        Job::Suite(s) if args.train_only => {
+            let sums = mocap_graph::shard::run_training_stages(&s, &args.out, &opts)?;
+            println!("{} Train stage(s) done", sums.len());
+        }
+        Job::Suite(s) => {
+            let sums = run_suite(&s, &args.out, &opts)?;
+            let rows: Vec<_> = sums.iter().filter_map(|s| s.metrics.clone()).collect();
+            print!("{}", mocap_graph::metrics::markdown_table(&rows));
+            if opts.shard.is_none() {
+                println!("report: {}", args.out.join("report.md").display());
+            }
+        }
+    }
+    match args.shard {
+        Some(s) => println!(
+            "shard {s} done in {:.1} s; outputs in {}; combine the shards with `graph-run merge {}`",
+            start.elapsed().as_secs_f64(),
+            log_dir.display(),
+            args.out.display()
+        ),
+        None => println!(
+            "done in {:.1} s; outputs in {}",
+            start.elapsed().as_secs_f64(),
+            args.out.display()
+        ),
+    }
+    Ok(())
+}
+
+/// `graph-run merge DIR`: combines the shards into `DIR` and prints the merged metrics.
+fn merge(args: MergeArgs) -> Result<()> {
+    anyhow::ensure!(
+        args.dir.is_dir(),
+        "{}: no such folder (give the --out folder of the sharded run)",
+        args.dir.display()
+    );
+    let log_file = args.dir.join("merge.log");
+    let log = std::fs::File::create(&log_file)
+        .with_context(|| format!("creating {}", log_file.display()))?;
+    init_logging(log);
+    let merged = mocap_graph::shard::merge(&args.dir)
+        .with_context(|| format!("merging the shards in {}", args.dir.display()))?;
+    match merged {
+        mocap_graph::shard::Merged::Run(s) => {
+            if let Some(m) = &s.metrics {
+                print!("{}", mocap_graph::metrics::markdown_table(std::slice::from_ref(m)));
+            }
+        }
+        mocap_graph::shard::Merged::Suite(sums) => {
+            let rows: Vec<_> = sums.iter().filter_map(|s| s.metrics.clone()).collect();
+            print!("{}", mocap_graph::metrics::markdown_table(&rows));
+            println!("report: {}", args.dir.join("report.md").display());
+        }
+        mocap_graph::shard::Merged::Sweep(axes, rows) => {
+            print!("{}", mocap_graph::sweep::table(&axes, &rows));
+        }
+    }
+    println!("merged into {}", args.dir.display());
+    Ok(())
+}
+
+/// Logs to stderr and to `log`.
+fn init_logging(log: std::fs::File) {
     let filter = || {
         tracing_subscriber::EnvFilter::try_from_default_env()
             .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"))
@@ -112,30 +229,4 @@ fn run() -> Result<()> {
                 .with_filter(filter()),
         )
         .init();
-    let opts = RunOptions { progress: !args.quiet, diagnose: args.diagnose };
-    let start = std::time::Instant::now();
-    match job {
-        Job::One(p) => {
-            let s = run_pipeline(&p, &args.out, &opts)?;
-            if let Some(m) = &s.metrics {
-                print!("{}", mocap_graph::metrics::markdown_table(std::slice::from_ref(m)));
-            }
-            for (k, v) in &s.losses {
-                println!("loss {k}: {v:.4}");
-            }
-        }
-        Job::Sweep => {
-            let rows =
-                mocap_graph::sweep::run_sweep(&pipeline, &overrides, &axes, &args.out, &opts)?;
-            print!("{}", mocap_graph::sweep::table(&axes, &rows));
-        }
-        Job::Suite(s) => {
-            let sums = run_suite(&s, &args.out, &opts)?;
-            let rows: Vec<_> = sums.iter().filter_map(|s| s.metrics.clone()).collect();
-            print!("{}", mocap_graph::metrics::markdown_table(&rows));
-            println!("report: {}", args.out.join("report.md").display());
-        }
-    }
-    println!("done in {:.1} s; outputs in {}", start.elapsed().as_secs_f64(), args.out.display());
-    Ok(())
 }

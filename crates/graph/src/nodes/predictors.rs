@@ -18,12 +18,13 @@ pub const PARAMS: Port = Port::required("params", T::Params);
 pub const CHECKPOINT: &str = "regressor.safetensors";
 
 /// Resolves a regressor checkpoint setting: `@run` names the checkpoint of the sibling run
-/// folder `run` (next to this run's output folder); other paths are used as written.
+/// folder `run` (next to this run's output folder; for a shard `DIR/shard-K-of-N`, next to
+/// `DIR`); other paths are used as written.
 pub fn resolve_checkpoint(setting: &Path, out: &Path) -> PathBuf {
     let s = setting.to_string_lossy();
     match s.strip_prefix('@') {
         Some(run) => {
-            let parent = out.parent().unwrap_or_else(|| Path::new("."));
+            let parent = crate::shard::run_folder(out).parent().unwrap_or_else(|| Path::new("."));
             parent.join(run).join("checkpoints").join(CHECKPOINT)
         }
         None => setting.to_path_buf(),

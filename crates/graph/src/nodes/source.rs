@@ -199,7 +199,7 @@ impl Source for SyntheticSource {
             .context("building the synthetic sequence generator")?;
         let count = s.sequences;
         sources::spawn(move |tx| {
-            for i in 0..count {
+            for i in (0..count).filter(|&i| opts.wants(i)) {
                 let _span = tracing::info_span!("source", sequence = i).entered();
                 let r = generator
                     .sequence(opts.seed, i)
@@ -266,7 +266,7 @@ impl Source for SurrealSource {
         let max = self.0.max_frames;
         let model = opts.model.clone().unwrap_or_else(BodyModel::builtin);
         sources::spawn(move |tx| {
-            for (i, info) in clips.iter().enumerate() {
+            for (i, info) in clips.iter().enumerate().filter(|(i, _)| opts.wants(*i)) {
                 let _span = tracing::info_span!("source", clip = i).entered();
                 let r = sources::from_surreal(info, i, max, opts.crop, &model, opts.depth);
                 if tx.send(r).is_err() {
@@ -370,7 +370,10 @@ impl Source for VideoSource {
         tracing::info!("video folder: {}", folder.summary());
         let settings = self.0.clone();
         sources::spawn(move |tx| {
-            let _ = tx.send(sources::from_video(&folder, &root, opts.crop, &settings));
+            // One sequence, index 0.
+            if opts.wants(0) {
+                let _ = tx.send(sources::from_video(&folder, &root, opts.crop, &settings));
+            }
         })
     }
 }
