@@ -1,9 +1,11 @@
 #!/bin/bash
 # Checks the Slurm path for real on this machine: installs Slurm and MUNGE from the Debian
 # packages if needed, starts a one-node cluster (slurmctld + slurmd as root, no systemd, a
-# private slurm.conf for this host with 2 CPUs), submits scripts/slurm/selftest.ron as a
-# 2-shard array plus the dependent merge (scripts/slurm/submit.sh), waits, and compares the
-# merged outputs byte for byte with an unsharded run of the same pipeline.
+# private slurm.conf for this host with 2 CPUs), then through scripts/slurm/submit.sh
+#   1. submits scripts/slurm/selftest/adapt.ron as a 2-shard array plus the dependent merge;
+#   2. submits the suite scripts/slurm/selftest/suite.ron: its Train stage as a job, the
+#      2-shard array depending on it, the merge depending on the array;
+# waits for each, and compares the merged outputs byte for byte with unsharded runs.
 #
 #   scripts/slurm/selftest.sh            (as root, from the repository root)
 #
@@ -16,7 +18,7 @@ ROOT=$PWD
 W=${SELFTEST_DIR:-/tmp/slurm-selftest}
 SHARDS=${SHARDS:-2}
 GRAPH_RUN=${GRAPH_RUN:-$ROOT/target/release/graph-run}
-PIPELINE=$ROOT/scripts/slurm/selftest.ron
+ST=$ROOT/scripts/slurm/selftest
 [ "$(id -u)" = 0 ] || { echo "selftest.sh: run as root (it starts slurmd and munged)" >&2; exit 2; }
 
 if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then
@@ -94,29 +96,48 @@ done
 sinfo
 [ "$state" = idle ] || { echo "the node did not come up ($state); see $W/log" >&2; exit 1; }
 
-echo "== unsharded reference run"
-"$GRAPH_RUN" "$PIPELINE" --out "$W/unsharded" --quiet >"$W/unsharded.txt" 2>&1
-
-echo "== sbatch: $SHARDS-shard array + merge"
-start=$(date +%s)
-GRAPH_RUN=$GRAPH_RUN scripts/slurm/submit.sh "$PIPELINE" "$W/sharded" "$SHARDS" | tee "$W/submit.txt"
-merge=$(sed -n 's/^merge job: //p' "$W/submit.txt")
-array=$(sed -n 's/^shard array: \([0-9]*\).*/\1/p' "$W/submit.txt")
-while squeue -h -j "$merge,$array" 2>/dev/null | grep -q .; do sleep 2; done
-echo "queue drained after $(($(date +%s) - start)) s"
-for j in "$array" "$merge"; do scontrol show job "$j" | grep -E "JobId=|JobState=" | paste - - ; done
-scontrol show job "$merge" | grep -q "JobState=COMPLETED" || { echo "merge job did not complete" >&2; cat "$W"/sharded/slurm-*.out >&2; exit 1; }
-
-echo "== merged vs unsharded"
 fail=0
-for f in metrics.json metrics.md frames.json curves.json params/params.json params/seq_00000.npz animation/seq_00004.bvh plots/loss.png; do
-    if cmp -s "$W/unsharded/$f" "$W/sharded/$f"; then
-        echo "identical: $f"
-    else
-        echo "DIFFERENT: $f"
+# check NAME FILE COMPARED-FILES...: an unsharded run, the Slurm run, the comparison.
+check() {
+    local name=$1 file=$2
+    shift 2
+    echo "== $name: unsharded reference run"
+    "$GRAPH_RUN" "$file" --out "$W/$name/unsharded" --quiet >"$W/$name.unsharded.txt" 2>&1
+    echo "== $name: submit.sh with $SHARDS shards"
+    local start
+    start=$(date +%s)
+    GRAPH_RUN=$GRAPH_RUN scripts/slurm/submit.sh "$file" "$W/$name/sharded" "$SHARDS" | tee "$W/$name.submit.txt"
+    local jobs
+    jobs=$(sed -n 's/^[a-z ]*: \([0-9]*\).*/\1/p' "$W/$name.submit.txt" | paste -sd,)
+    echo "queued (job, name, state, dependency):"
+    squeue -h -j "$jobs" -o "  %i %j %T %E"
+    while squeue -h -j "$jobs" 2>/dev/null | grep -q .; do sleep 2; done
+    echo "queue drained after $(($(date +%s) - start)) s"
+    for j in ${jobs//,/ }; do
+        scontrol show job "$j" | grep -oE "JobId=[0-9]+|ArrayTaskId=[0-9]+|JobName=[^ ]+|JobState=[A-Z]+|Dependency=[^ ]+" | paste -sd' '
+    done
+    local merge
+    merge=$(sed -n 's/^merge job: //p' "$W/$name.submit.txt")
+    if ! scontrol show job "$merge" | grep -q "JobState=COMPLETED"; then
+        echo "$name: the merge job did not complete" >&2
+        cat "$W/$name/sharded"/slurm-*.out >&2
         fail=1
+        return
     fi
-done
-cat "$W/sharded/metrics.md"
-[ $fail = 0 ] && echo "selftest passed: the $SHARDS-shard Slurm run merged to the unsharded result"
+    for f in "$@"; do
+        if cmp -s "$W/$name/unsharded/$f" "$W/$name/sharded/$f"; then
+            echo "identical: $f"
+        else
+            echo "DIFFERENT: $f"
+            fail=1
+        fi
+    done
+    cat "$W/$name/sharded/metrics.md"
+}
+
+check pipeline "$ST/adapt.ron" metrics.json metrics.md frames.json curves.json params/params.json \
+    params/seq_00000.npz animation/seq_00004.bvh plots/loss.png
+check suite "$ST/suite.ron" metrics.json metrics.md adapted/metrics.json adapted/frames.json \
+    adapted/curves.json adapted/params/params.json
+[ $fail = 0 ] && echo "selftest passed: the $SHARDS-shard Slurm runs merged to the unsharded results"
 exit $fail
