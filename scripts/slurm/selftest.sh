@@ -61,6 +61,7 @@ PartitionName=selftest Nodes=$HOST Default=YES MaxTime=INFINITE State=UP
 CONF
 
 PIDS=()
+# shellcheck disable=SC2317  # called by the EXIT trap
 cleanup() {
     # Newest first (slurmd, slurmctld, munged), each waited for.
     for ((i = ${#PIDS[@]} - 1; i >= 0; i--)); do
