@@ -168,16 +168,22 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
     };
     let sinks =
         SinkState { out: out.to_path_buf(), known_focal: facts.known_focal, ..Default::default() };
-    let mut rec = Recorder::new(&graph);
-    if opts.shard.is_some() {
-        rec.keep_log();
-    }
-    let sequences = match opts.shard {
-        Some(shard) => (0..facts.sequences).filter(|&i| shard.contains(i)).count(),
-        None => facts.sequences,
+    let rec = Recorder::new(&graph);
+    let mut run = Run {
+        p,
+        out,
+        opts,
+        graph,
+        model,
+        sinks,
+        rec,
+        diagnostics: Vec::new(),
+        sequences: facts.sequences,
     };
-    let mut run =
-        Run { p, out, opts, graph, model, sinks, rec, diagnostics: Vec::new(), sequences };
+    if let Some(shard) = opts.shard {
+        run.rec.keep_log();
+        run.sequences = (0..facts.sequences).filter(|&i| shard.contains(i)).count();
+    }
     let schedule_name = match &p.spec.schedule {
         Schedule::Train { epochs, batch, learning_rate, final_learning_rate } => {
             let mut seqs: Vec<SequenceSamples> = Vec::new();
@@ -231,6 +237,15 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             "Evaluate"
         }
     };
+    if let Some(shard) = opts.shard {
+        if run.sinks.sequence_names.is_empty() {
+            tracing::warn!(
+                "shard {shard} has no sequences (the source has fewer than {}); it finishes \
+                 empty and the merge accepts it",
+                shard.index
+            );
+        }
+    }
     run.write_outputs(schedule_name, start)
 }
 

@@ -510,7 +510,10 @@ fn files_under(root: &Path) -> Result<Vec<PathBuf>, GraphError> {
         for e in rd {
             let e = e.map_err(|e| GraphError::io("listing", &dir, e))?;
             let r = rel.join(e.file_name());
-            if e.path().is_dir() {
+            // The entry itself, not what a symbolic link points at (no loops).
+            let is_dir =
+                e.file_type().map_err(|err| GraphError::io("reading", e.path(), err))?.is_dir();
+            if is_dir {
                 stack.push(r);
             } else {
                 out.push(r);
