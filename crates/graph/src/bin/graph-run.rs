@@ -72,7 +72,8 @@ fn main() {
 
 fn run() -> Result<()> {
     if std::env::args_os().nth(1).is_some_and(|a| a == "merge") {
-        return merge(MergeArgs::parse_from(std::env::args_os().skip(1)));
+        let args = std::iter::once("graph-run merge".into()).chain(std::env::args_os().skip(2));
+        return merge(MergeArgs::parse_from(args));
     }
     let args = Args::parse();
     if args.kinds {
