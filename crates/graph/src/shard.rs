@@ -412,22 +412,7 @@ impl ShardRecord {
         if !file.exists() {
             return Err(ShardError::Unfinished { folder: folder.to_path_buf() }.into());
         }
-        let text =
-            std::fs::read_to_string(&file).map_err(|e| GraphError::io("reading", &file, e))?;
-        let rec: Self = serde_json::from_str(&text).map_err(|e| ShardError::Record {
-            file: file.clone(),
-            problem: format!("not a shard record: {e}"),
-        })?;
-        if rec.format != FORMAT {
-            return Err(ShardError::Record {
-                file,
-                problem: format!(
-                    "record format {} (this graph-run reads format {FORMAT}); rerun the shard",
-                    rec.format
-                ),
-            }
-            .into());
-        }
+        let rec: Self = read_versioned(&file, "shard record", |r: &Self| r.format)?;
         let losses = rec.info.loss_ids.len();
         let bad = rec.events.iter().any(|e| match e {
             Event::Step { losses: l, .. } | Event::Final { losses: l, .. } => {
@@ -443,6 +428,30 @@ impl ShardRecord {
         }
         Ok(rec)
     }
+}
+
+/// Reads the JSON `file` (a shard record or manifest, `what`) written in this version's format.
+fn read_versioned<T: serde::de::DeserializeOwned>(
+    file: &Path,
+    what: &str,
+    format: impl Fn(&T) -> u32,
+) -> Result<T, GraphError> {
+    let text = std::fs::read_to_string(file).map_err(|e| GraphError::io("reading", file, e))?;
+    let v: T = serde_json::from_str(&text).map_err(|e| ShardError::Record {
+        file: file.to_path_buf(),
+        problem: format!("not a {what}: {e}"),
+    })?;
+    if format(&v) != FORMAT {
+        return Err(ShardError::Record {
+            file: file.to_path_buf(),
+            problem: format!(
+                "{what} format {} (this graph-run reads format {FORMAT}); rerun the shard",
+                format(&v)
+            ),
+        }
+        .into());
+    }
+    Ok(v)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -778,20 +787,7 @@ impl Manifest {
 
     fn read(folder: &Path, name: &str) -> Result<Self, GraphError> {
         let file = folder.join(name);
-        let text =
-            std::fs::read_to_string(&file).map_err(|e| GraphError::io("reading", &file, e))?;
-        let m: Self = serde_json::from_str(&text).map_err(|e| ShardError::Record {
-            file: file.clone(),
-            problem: format!("not a shard manifest: {e}"),
-        })?;
-        if m.format != FORMAT {
-            return Err(ShardError::Record {
-                file,
-                problem: format!("manifest format {} (this graph-run reads {FORMAT})", m.format),
-            }
-            .into());
-        }
-        Ok(m)
+        read_versioned(&file, "shard manifest", |m: &Self| m.format)
     }
 }
 
