@@ -5,6 +5,8 @@
 #   1. submits scripts/slurm/selftest/adapt.ron as a 2-shard array plus the dependent merge;
 #   2. submits the suite scripts/slurm/selftest/suite.ron: its Train stage as a job, the
 #      2-shard array depending on it, the merge depending on the array;
+#   3. submits adapt.ron again with task 2 failing on purpose: the merge job must be cancelled
+#      (its dependency can never be met) and a merge by hand must refuse the missing shard;
 # waits for each, and compares the merged outputs byte for byte with unsharded runs.
 #
 #   scripts/slurm/selftest.sh            (as root, from the repository root)
@@ -140,5 +142,32 @@ check pipeline "$ST/adapt.ron" metrics.json metrics.md frames.json curves.json p
     params/seq_00000.npz animation/seq_00004.bvh plots/loss.png
 check suite "$ST/suite.ron" metrics.json metrics.md adapted/metrics.json adapted/frames.json \
     adapted/curves.json adapted/params/params.json
+# A failing shard: the merge job is cancelled (its dependency can never be met) and a merge by
+# hand refuses the incomplete set of shards.
+echo "== a failing shard"
+cat >"$W/failing-graph-run" <<FAILING
+#!/bin/sh
+[ "\${SLURM_ARRAY_TASK_ID:-}" = 2 ] && { echo "task 2 fails on purpose" >&2; exit 1; }
+exec "$GRAPH_RUN" "\$@"
+FAILING
+chmod +x "$W/failing-graph-run"
+GRAPH_RUN=$W/failing-graph-run scripts/slurm/submit.sh "$ST/adapt.ron" "$W/failing" "$SHARDS" | tee "$W/failing.submit.txt"
+jobs=$(sed -n 's/^[a-z ]*: \([0-9]*\).*/\1/p' "$W/failing.submit.txt" | paste -sd,)
+while squeue -h -j "$jobs" 2>/dev/null | grep -q .; do sleep 2; done
+merge=$(sed -n 's/^merge job: //p' "$W/failing.submit.txt")
+scontrol show job "$merge" | grep -oE "JobId=[0-9]+|JobName=[^ ]+|JobState=[A-Z]+|Reason=[^ ]+" | paste -sd' '
+if scontrol show job "$merge" | grep -q "JobState=CANCELLED"; then
+    echo "the merge job was cancelled"
+else
+    echo "the merge job was not cancelled" >&2
+    fail=1
+fi
+if "$GRAPH_RUN" merge "$W/failing" >"$W/failing.merge.txt" 2>&1; then
+    echo "a merge by hand accepted the incomplete shards" >&2
+    fail=1
+else
+    grep -E "error|caused by" "$W/failing.merge.txt" | grep -v INFO
+fi
+
 [ $fail = 0 ] && echo "selftest passed: the $SHARDS-shard Slurm runs merged to the unsharded results"
 exit $fail

@@ -21,7 +21,8 @@ HERE=$(cd "$(dirname "$0")" && pwd)
 GRAPH_RUN=${GRAPH_RUN:-$PWD/target/release/graph-run}
 export PIPELINE OUT SHARDS GRAPH_RUN GRAPH_RUN_ARGS="${GRAPH_RUN_ARGS:-}"
 # Validate before queueing anything.
-"$GRAPH_RUN" "$PIPELINE" --check --shard "1/$SHARDS" >/dev/null
+# shellcheck disable=SC2086  # GRAPH_RUN_ARGS holds several options
+"$GRAPH_RUN" "$PIPELINE" --check --shard "1/$SHARDS" $GRAPH_RUN_ARGS >/dev/null
 mkdir -p "$OUT"
 dep=()
 if grep -qE '^[[:space:]]*Suite[[:space:]]*\(' "$PIPELINE"; then
@@ -29,9 +30,10 @@ if grep -qE '^[[:space:]]*Suite[[:space:]]*\(' "$PIPELINE"; then
     echo "train job: $train"
     dep=(--dependency="afterok:$train")
 fi
-array=$(sbatch --parsable --chdir="$PWD" --array="1-$SHARDS" --output="$OUT/slurm-shard-%A_%a.out" \
+# A failed job cancels those that depend on it (instead of leaving them pending forever).
+array=$(sbatch --parsable --chdir="$PWD" --kill-on-invalid-dep=yes --array="1-$SHARDS" --output="$OUT/slurm-shard-%A_%a.out" \
     "${dep[@]}" "$@" "$HERE/shard.sbatch")
 echo "shard array: $array (tasks 1-$SHARDS)"
-merge=$(sbatch --parsable --chdir="$PWD" --dependency="afterok:$array" --output="$OUT/slurm-merge-%j.out" \
+merge=$(sbatch --parsable --chdir="$PWD" --kill-on-invalid-dep=yes --dependency="afterok:$array" --output="$OUT/slurm-merge-%j.out" \
     "$@" "$HERE/merge.sbatch")
 echo "merge job: $merge"
