@@ -7,7 +7,9 @@
 //! what is optimised. Every node kind is one [`NodeDef`] registered in [`registry`]; the
 //! crate's design is described in the repository's `ARCHITECTURE.md`. A [`suite`] runs several
 //! pipelines into sibling folders and writes one report (the demo is a suite). Metrics and
-//! their frame of comparison are in [`metrics`].
+//! their frame of comparison are in [`metrics`]. [`shard`] splits a run's sequences over
+//! processes (`--shard K/N`, for Slurm job arrays or Kubernetes Indexed Jobs) and merges the
+//! shards into the unsharded run's outputs.
 //!
 //! A pipeline file names typed nodes with their settings, where each node's inputs come from,
 //! and a schedule. [`Pipeline::parse`] / [`Pipeline::load`] check the whole graph before anything
