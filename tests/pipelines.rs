@@ -175,10 +175,12 @@ fn training_resumes_from_its_checkpoint() {
     // Asking for two epochs in the same folder runs only the second one...
     let b = run(&train(2), &dir, "train");
     assert_eq!(read()["epochs_done"], 2);
-    assert_eq!(b.curves[0].points.first().map(|p| p.0), Some(2.0));
-    // ... exactly as an uninterrupted two-epoch run does (Adam's state is in the checkpoint).
+    // ... exactly as an uninterrupted two-epoch run does (Adam's state is in the checkpoint),
+    // and reports the curves of both epochs (they are kept with the checkpoint).
     let whole = run(&train(2), &dir, "whole");
-    assert_eq!(b.curves[0].points, whole.curves[0].points[2..]);
+    assert_eq!(b.curves[0].points.len(), 4);
+    assert_eq!(b.curves[0].points, whole.curves[0].points);
+    assert_eq!(b.losses, whole.losses);
     let weights = |stage: &str| {
         let ck = dir.join(stage).join("checkpoints").join("regressor.safetensors");
         let net = mocap::net::Regressor::load(ck).unwrap();
@@ -186,13 +188,14 @@ fn training_resumes_from_its_checkpoint() {
         net.infer_raw(&vec![0.5; n]).unwrap()
     };
     assert_eq!(weights("train"), weights("whole"));
-    // A weights-only checkpoint (from before resumable ones) still resumes, with a fresh Adam.
+    // A weights-only checkpoint (from before resumable ones) has no record of its settings
+    // and progress: it is refused, not trained over.
     run(&train(1), &dir, "old");
     let ck = dir.join("old").join("checkpoints").join("regressor.safetensors");
     mocap::net::Regressor::load(&ck).unwrap().save(&ck).unwrap();
-    let c = run(&train(2), &dir, "old");
-    assert_eq!(c.curves[0].points.first().map(|p| p.0), Some(2.0));
-    assert_ne!(c.curves[0].points, whole.curves[0].points[2..]);
+    let p = Pipeline::parse(&train(2), dir.join("old.ron")).unwrap();
+    let err = run_pipeline(&p, &dir.join("old"), &RunOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("holds no training record"), "{err}");
 }
 
 #[test]

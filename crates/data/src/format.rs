@@ -162,10 +162,14 @@ fn create_parent(path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// Writes a file atomically (a temporary file renamed into place, [`mocap_smpl::write_atomic`]):
+/// an interrupted generator never leaves a half-written file that a later run would read.
 fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
     create_parent(path)?;
-    let mut f = std::fs::File::create(path).map_err(|e| DataError::io(path, "creating", e))?;
-    f.write_all(bytes).map_err(|e| DataError::io(path, "writing", e))
+    mocap_smpl::write_atomic(path, bytes).map_err(|e| match e {
+        mocap_smpl::SmplError::Io { source, .. } => DataError::io(path, "writing", source),
+        other => DataError::field(path, "file", other.to_string()),
+    })
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>> {
@@ -332,8 +336,7 @@ pub fn write_frame(dir: &Path, i: usize, data: &FrameData) -> Result<()> {
         write_png(img, &p.depth, "depth")?;
     }
     if let Some(f) = &data.flow {
-        create_parent(&p.flow)?;
-        f.write_flo(&p.flow)?;
+        write_bytes(&p.flow, &f.encode_flo(&p.flow)?)?;
     }
     if let Some(k) = &data.keypoints {
         write_openpose(k, &p.keypoints)?;
@@ -524,9 +527,8 @@ pub fn write_truth_npz(path: &Path, t: &SequenceTruth) -> Result<()> {
             v.iter().flat_map(|f| f.iter().flatten().copied()).collect(),
         ));
     }
-    create_parent(path)?;
-    let file = std::fs::File::create(path).map_err(|e| DataError::io(path, "creating", e))?;
-    let mut zip = zip::ZipWriter::new(std::io::BufWriter::new(file));
+    let mut buf = std::io::Cursor::new(Vec::new());
+    let mut zip = zip::ZipWriter::new(&mut buf);
     // Fixed timestamps so that the same data gives the same bytes.
     let options = zip::write::SimpleFileOptions::default()
         .compression_method(zip::CompressionMethod::Deflated)
@@ -541,7 +543,7 @@ pub fn write_truth_npz(path: &Path, t: &SequenceTruth) -> Result<()> {
     zip.finish().map_err(|e| {
         DataError::field(path, "archive", format!("finishing the archive failed: {e}"))
     })?;
-    Ok(())
+    write_bytes(path, &buf.into_inner())
 }
 
 /// The float32 arrays of an `.npz` file, by key, with their shapes.

@@ -37,6 +37,31 @@ impl CurveAcc {
     }
 }
 
+/// What a [`Recorder`] has recorded, as a training checkpoint keeps it (so that a resumed run
+/// reports the curves of the whole run, and a rerun of a finished one its final losses).
+/// Sums are written as `null` when not finite (JSON has no NaN) and read back as NaN.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RecordedCurves {
+    /// The loss node ids, in the order of `losses` and `final_losses`.
+    pub loss_ids: Vec<String>,
+    /// Per loss node: per iteration the sum over sequences and their count.
+    pub losses: Vec<Vec<(Option<f64>, usize)>>,
+    /// The total loss, likewise.
+    pub total: Vec<(Option<f64>, usize)>,
+    /// The per-joint error, likewise.
+    pub error: Vec<(Option<f64>, usize)>,
+    /// Per loss node: the sum and count of the final pass's values.
+    pub final_losses: Vec<(Option<f64>, usize)>,
+}
+
+fn to_json_sums(v: &[(f64, usize)]) -> Vec<(Option<f64>, usize)> {
+    v.iter().map(|&(s, n)| (s.is_finite().then_some(s), n)).collect()
+}
+
+fn from_json_sums(v: &[(Option<f64>, usize)]) -> Vec<(f64, usize)> {
+    v.iter().map(|&(s, n)| (s.unwrap_or(f64::NAN), n)).collect()
+}
+
 /// The loss and error curves of a run, and the final evaluation's mean losses.
 pub(crate) struct Recorder {
     loss_ids: Vec<String>,
@@ -102,6 +127,40 @@ impl Recorder {
         }
         curves.push(self.error_curve.curve("per-joint error (mm)"));
         curves
+    }
+
+    /// What has been recorded so far.
+    pub(crate) fn snapshot(&self) -> RecordedCurves {
+        RecordedCurves {
+            loss_ids: self.loss_ids.clone(),
+            losses: self.loss_curves.iter().map(|c| to_json_sums(&c.sums)).collect(),
+            total: to_json_sums(&self.total_curve.sums),
+            error: to_json_sums(&self.error_curve.sums),
+            final_losses: to_json_sums(&self.final_losses),
+        }
+    }
+
+    /// Continues from a snapshot of a run of the same graph; `None` (and nothing changed) when
+    /// its loss nodes are not this graph's.
+    pub(crate) fn restore(&mut self, r: &RecordedCurves) -> Option<()> {
+        if r.loss_ids != self.loss_ids
+            || r.losses.len() != self.loss_curves.len()
+            || r.final_losses.len() != self.final_losses.len()
+        {
+            return None;
+        }
+        for (c, sums) in self.loss_curves.iter_mut().zip(&r.losses) {
+            c.sums = from_json_sums(sums);
+        }
+        self.total_curve.sums = from_json_sums(&r.total);
+        self.error_curve.sums = from_json_sums(&r.error);
+        self.final_losses = from_json_sums(&r.final_losses);
+        Some(())
+    }
+
+    /// Forgets the final means (a resumed run whose last epoch is still to come).
+    pub(crate) fn clear_final(&mut self) {
+        self.final_losses.iter_mut().for_each(|e| *e = (0.0, 0));
     }
 
     pub(crate) fn final_losses(&self) -> Vec<(String, f64)> {

@@ -176,6 +176,26 @@ pub enum GraphError {
     /// The pipeline cannot run as built (settings that contradict each other or the data).
     #[error("{0}")]
     Invalid(String),
+    /// Another run holds the output folder's lock ([`crate::folder::FolderLock`]).
+    #[error(
+        "{} is in use by another run ({holder}); wait for it to finish or choose another --out",
+        dir.display()
+    )]
+    Locked {
+        /// The output folder.
+        dir: PathBuf,
+        /// Who holds it, as its lock file says (process id, host, start time).
+        holder: String,
+    },
+    /// A training checkpoint cannot be resumed: it was trained with other settings, its record
+    /// is missing or does not match its weights ([`crate::checkpoint`]).
+    #[error("{}: {problem}", path.display())]
+    Checkpoint {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// What is wrong and how to start over.
+        problem: String,
+    },
 }
 
 impl GraphError {

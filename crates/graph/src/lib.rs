@@ -43,11 +43,14 @@
 //! # Ok::<(), mocap_graph::PipelineError>(())
 //! ```
 
+pub mod checkpoint;
 pub mod compose;
 mod curves;
 mod diagnostics;
 mod engine;
 mod error;
+pub mod faults;
+pub mod folder;
 pub mod layout;
 pub mod metrics;
 pub mod nodes;

@@ -9,10 +9,13 @@
 pub use crate::diagnostics::Diagnostic;
 pub use crate::nodes::predictors::{resolve_checkpoint, CHECKPOINT};
 
+use crate::checkpoint::Checkpoints;
 use crate::curves::Recorder;
 use crate::diagnostics::diagnostics_table;
 use crate::engine::{Graph, RunFacts};
 use crate::error::{GraphError, ResultExt};
+use crate::faults::kill_point;
+use crate::folder::{clean_temporaries, remove_stale_outputs, FolderLock, RUN_SUBDIRS};
 use crate::metrics::{markdown_table, MethodMetrics};
 use crate::nodes::{FrameId, Mode, SinkState, Step};
 use crate::sample::{Sample, SequenceSamples};
@@ -23,7 +26,7 @@ use crate::writers::{plot, write_atomic, write_json};
 use crate::Pipeline;
 use indicatif::{ProgressBar, ProgressStyle};
 use mocap_data::rng::Rng;
-use mocap_net::{AdamConfig, BnMode, NetError};
+use mocap_net::{AdamConfig, BnMode};
 use mocap_smpl::BodyModel;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
@@ -44,6 +47,10 @@ pub struct RunOptions {
     /// (per group), its cosine with the direction to the ground truth and with the other losses'
     /// gradients. Costs one extra backward pass per loss at those iterations.
     pub diagnose: bool,
+    /// Train from the beginning: remove a Train run's checkpoint and its record first instead
+    /// of resuming from them (`graph-run --fresh`; needed after changing a setting that shapes
+    /// training, see [`crate::checkpoint`]).
+    pub fresh: bool,
 }
 
 /// What a run produced.
@@ -63,13 +70,6 @@ pub struct RunSummary {
     pub out: PathBuf,
     /// Wall time in seconds.
     pub seconds: f64,
-}
-
-/// Training progress, for resuming.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct TrainState {
-    epochs_done: usize,
-    steps: usize,
 }
 
 fn progress(enabled: bool, total: u64, what: &str) -> ProgressBar {
@@ -122,9 +122,36 @@ struct Run<'a> {
 }
 
 /// Runs a validated pipeline, writing everything under `out`.
+///
+/// The folder is locked for the run ([`FolderLock`]: a second run into it is refused); the
+/// temporary files of an interrupted run and the previous run's results are removed first
+/// ([`crate::folder`]); a Train schedule resumes from its checkpoint there
+/// ([`crate::checkpoint`]).
 pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSummary, GraphError> {
     let start = std::time::Instant::now();
-    std::fs::create_dir_all(out).map_err(|e| GraphError::io("creating", out, e))?;
+    let _lock = FolderLock::acquire(out)?;
+    clean_temporaries(out, RUN_SUBDIRS);
+    if let Schedule::Train { epochs, .. } = &p.spec.schedule {
+        // A checkpoint that cannot be resumed is refused before anything in the folder changes.
+        let cks = Checkpoints::new(out, p);
+        if opts.fresh {
+            cks.discard()?;
+        }
+        if let Some(saved) = cks.check()? {
+            if saved.epochs_done > *epochs {
+                return Err(GraphError::Checkpoint {
+                    path: cks.checkpoint(),
+                    problem: format!(
+                        "holds {} epochs of training but the pipeline asks for {epochs}; rerun \
+                         with `--fresh` to train from the beginning (the checkpoint is \
+                         replaced), or choose another --out",
+                        saved.epochs_done
+                    ),
+                });
+            }
+        }
+    }
+    remove_stale_outputs(out)?;
     let facts = RunFacts::of(p);
     write_pipeline(p, out, &facts)?;
 
@@ -204,6 +231,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             "Evaluate"
         }
     };
+    kill_point("outputs");
     run.write_outputs(schedule_name, start)
 }
 
@@ -233,44 +261,31 @@ impl Run<'_> {
         if frames.is_empty() {
             return Err(GraphError::Invalid("the source delivered no frames".into()));
         }
-        let ck_dir = self.out.join("checkpoints");
-        let ck = ck_dir.join(CHECKPOINT);
-        let state_path = ck_dir.join("state.json");
-        let mut state = TrainState { epochs_done: 0, steps: 0 };
-        if let (true, Ok(text)) = (ck.exists(), std::fs::read_to_string(&state_path)) {
-            if let Ok(s) = serde_json::from_str::<TrainState>(&text) {
-                let reg = self.graph.regressor()?;
-                // Weights, running statistics and Adam's state: the run continues exactly.
-                match reg.resume(&ck) {
-                    Ok(()) => {}
-                    Err(NetError::NoOptimizerState { .. }) => {
-                        tracing::warn!(
-                            "{} holds weights only (an older checkpoint): resuming with a fresh \
-                             optimiser, so the run differs from an uninterrupted one",
-                            ck.display()
-                        );
-                        reg.load_weights(&ck)
-                            .with_context(|| format!("resuming from {}", ck.display()))?;
-                    }
-                    Err(e) => {
-                        return Err(
-                            GraphError::from(e).context(format!("resuming from {}", ck.display()))
-                        )
-                    }
-                }
-                tracing::info!(
-                    epochs_done = s.epochs_done,
-                    "resuming training from {}",
-                    ck.display()
-                );
-                state = s;
+        let cks = Checkpoints::new(self.out, self.p);
+        let ck = cks.checkpoint();
+        // Weights, running statistics, Adam's state and the curves so far: the run continues
+        // exactly (or the checkpoint is refused with the reason).
+        let mut state = match cks.resume(self.graph.regressor()?)? {
+            Some(saved) => {
+                self.rec.restore(&saved.curves).ok_or_else(|| GraphError::Checkpoint {
+                    path: ck.clone(),
+                    problem: "its recorded curves are of other loss nodes than this pipeline's"
+                        .into(),
+                })?;
+                saved
             }
-        }
+            None => cks.start(self.rec.snapshot()),
+        };
         let steps_per_epoch = frames.len().div_ceil(batch);
         let total_steps = epochs * steps_per_epoch;
         let pb = progress(self.opts.progress, total_steps as u64, "train");
         pb.set_position((state.epochs_done * steps_per_epoch) as u64);
-        if state.epochs_done >= epochs {
+        if state.epochs_done < epochs {
+            // Final losses recorded before are of an epoch that is no longer the last (a
+            // finished run extended by raising `epochs`).
+            self.rec.clear_final();
+        }
+        if state.epochs_done == epochs {
             tracing::info!("training already complete ({epochs} epochs); reusing {}", ck.display());
         }
         for epoch in state.epochs_done..epochs {
@@ -311,16 +326,15 @@ impl Run<'_> {
                 }
                 self.rec.record(state.steps, &losses, &mut self.sinks);
                 state.steps += 1;
+                kill_point("step");
                 pb.inc(1);
                 let total: f64 = losses.iter().map(|l| l.1).sum();
                 pb.set_message(format!("loss {total:.3}"));
             }
-            // Epoch done: checkpoint atomically, then the state that points at it.
-            self.graph.regressor()?.save_resumable(&ck).context("saving the checkpoint")?;
+            // Epoch done: the checkpoint (with its record) atomically, then `state.json`.
             state.epochs_done = epoch + 1;
-            let text = serde_json::to_string(&state)
-                .map_err(|source| GraphError::Json { what: "the training state".into(), source })?;
-            write_atomic(&state_path, text.as_bytes())?;
+            state.curves = self.rec.snapshot();
+            cks.save(self.graph.regressor()?, &mut state)?;
             tracing::info!(epoch = epoch + 1, "checkpoint {}", ck.display());
         }
         pb.finish_and_clear();

@@ -120,7 +120,9 @@ pub fn run_suite(
     out: &Path,
     opts: &RunOptions,
 ) -> Result<Vec<RunSummary>, GraphError> {
-    std::fs::create_dir_all(out).map_err(|e| GraphError::io("creating", out, e))?;
+    let _lock = crate::folder::FolderLock::acquire(out)?;
+    crate::folder::clean_temporaries(out, &["plots"]);
+    crate::folder::remove_stale_outputs(out)?;
     let mut summaries = Vec::new();
     for (stage, p) in s.suite.stages.iter().zip(&s.pipelines) {
         let dir = out.join(&stage.name);

@@ -96,6 +96,9 @@ pub fn run_sweep(
         let all: Vec<(String, String)> = base.iter().chain(point).cloned().collect();
         pipelines.push(Pipeline::load_with(file, &all)?);
     }
+    let _lock = crate::folder::FolderLock::acquire(out)?;
+    crate::folder::clean_temporaries(out, &[]);
+    crate::folder::remove_stale_outputs(out)?;
     let mut rows = Vec::with_capacity(points.len());
     for (k, (point, p)) in points.iter().zip(&pipelines).enumerate() {
         let run = format!("{k:03}");

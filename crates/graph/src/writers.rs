@@ -12,17 +12,27 @@ use mocap_types::Keypoints2d;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// Writes `bytes` to `path` atomically (temporary file in the same folder, then rename).
+/// Writes `bytes` to `path` atomically: [`mocap_smpl::write_atomic_with`] (a temporary file
+/// in the same folder, synced, then renamed; removed on error), creating the folder first.
+/// The fault hook [`crate::faults::kill_point`]`("write")` fires with half the bytes written.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GraphError> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| GraphError::io("creating", dir, e))?;
     }
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp).map_err(|e| GraphError::io("creating", &tmp, e))?;
-    f.write_all(bytes).map_err(|e| GraphError::io("writing", &tmp, e))?;
-    f.sync_all().ok();
-    std::fs::rename(&tmp, path).map_err(|e| GraphError::io("renaming to", path, e))
+    let io = |e| mocap_smpl::SmplError::Io { path: path.to_path_buf(), source: e };
+    mocap_smpl::write_atomic_with(path, |f| {
+        let (head, tail) = bytes.split_at(bytes.len() / 2);
+        f.write_all(head).map_err(io)?;
+        if crate::faults::armed() {
+            f.flush().map_err(io)?;
+            crate::faults::kill_point("write");
+        }
+        f.write_all(tail).map_err(io)
+    })
+    .map_err(|e| match e {
+        mocap_smpl::SmplError::Io { path, source } => GraphError::io("writing", path, source),
+        other => GraphError::from(other),
+    })
 }
 
 /// Writes `value` as pretty JSON to `path` atomically.

@@ -4,7 +4,7 @@
 //! `<name>.adam_v`). Written to a temporary file in the same directory, synced, then renamed
 //! (atomic).
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -30,6 +30,18 @@ fn to_bytes(v: &[f32]) -> Vec<u8> {
 pub fn read_config(path: &Path) -> Result<NetConfig, NetError> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
     config_of(path, &bytes)
+}
+
+/// Metadata keys the checkpoint format itself writes; extra metadata may not use them.
+const RESERVED: [&str; 5] = ["format", "preset", "config", "adam_step", "optimizer"];
+
+/// Reads every metadata entry of a checkpoint file (the format's own `format`, `preset`,
+/// `config`, `adam_step`, `optimizer`, and any extra entries given to
+/// [`Regressor::checkpoint_bytes`]), after checking that it is a checkpoint of this format.
+/// Only the header is parsed; the tensors are not checked.
+pub fn read_metadata(path: &Path) -> Result<BTreeMap<String, String>, NetError> {
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    Ok(metadata_of(path, &bytes)?.into_iter().collect())
 }
 
 /// The metadata of a checkpoint of this format (the `format` entry checked).
@@ -73,10 +85,33 @@ impl Regressor {
         self.write(path.as_ref(), true)
     }
 
-    fn write(&self, path: &Path, optimizer: bool) -> Result<(), NetError> {
+    /// The bytes of a checkpoint (what [`Regressor::save`] or, with `resumable`,
+    /// [`Regressor::save_resumable`] writes), with `extra` metadata entries added: callers that
+    /// keep their own record with the weights (a training loop's progress) write these bytes
+    /// themselves and read the entries back with [`read_metadata`]. An extra key that the format
+    /// itself uses (`format`, `preset`, `config`, `adam_step`, `optimizer`) is an error.
+    ///
+    /// ```
+    /// use mocap_net::{read_metadata, NetConfig, Preset, Regressor};
+    ///
+    /// let net = Regressor::new(NetConfig::new(Preset::Tiny))?;
+    /// let bytes = net.checkpoint_bytes(true, &[("epoch", "3")])?;
+    /// let path = std::env::temp_dir().join(format!("mocap-net-meta-{}.st", std::process::id()));
+    /// std::fs::write(&path, bytes).map_err(|e| mocap_net::NetError::Io { path: path.clone(), source: e })?;
+    /// assert_eq!(read_metadata(&path)?["epoch"], "3");
+    /// assert!(net.checkpoint_bytes(false, &[("format", "x")]).is_err());
+    /// # std::fs::remove_file(&path).ok();
+    /// # Ok::<(), mocap_net::NetError>(())
+    /// ```
+    pub fn checkpoint_bytes(
+        &self,
+        resumable: bool,
+        extra: &[(&str, &str)],
+    ) -> Result<Vec<u8>, NetError> {
+        let path = Path::new("<checkpoint in memory>");
         let mut named: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         for (name, p) in self.params() {
-            if optimizer {
+            if resumable {
                 let ((mn, vn), (m, v)) = (moment_names(&name), p.moments());
                 named.push((mn, p.dims(), to_bytes(m)));
                 named.push((vn, p.dims(), to_bytes(v)));
@@ -96,15 +131,31 @@ impl Regressor {
             .collect::<Result<Vec<_>, _>>()?;
         let cfg = serde_json::to_string(self.config())
             .map_err(|e| ck_err(path, format!("config to JSON: {e}")))?;
-        let meta = HashMap::from([
+        let mut meta = HashMap::from([
             ("format".to_string(), FORMAT.to_string()),
             ("preset".to_string(), self.config().preset.name().to_string()),
             ("config".to_string(), cfg),
             ("adam_step".to_string(), self.adam_step().to_string()),
-            ("optimizer".to_string(), optimizer.to_string()),
+            ("optimizer".to_string(), resumable.to_string()),
         ]);
-        let bytes = safetensors::serialize(views, Some(meta))
-            .map_err(|e| ck_err(path, format!("serialize: {e}")))?;
+        for (k, v) in extra {
+            if RESERVED.contains(k) {
+                return Err(ck_err(
+                    path,
+                    format!("extra metadata key `{k}` is one the checkpoint format uses"),
+                ));
+            }
+            meta.insert((*k).to_string(), (*v).to_string());
+        }
+        safetensors::serialize(views, Some(meta))
+            .map_err(|e| ck_err(path, format!("serialize: {e}")))
+    }
+
+    fn write(&self, path: &Path, optimizer: bool) -> Result<(), NetError> {
+        let bytes = self.checkpoint_bytes(optimizer, &[]).map_err(|e| match e {
+            NetError::Checkpoint { message, .. } => ck_err(path, message),
+            other => other,
+        })?;
         let file_name = path.file_name().ok_or_else(|| ck_err(path, "path has no file name"))?;
         let mut tmp_name = std::ffi::OsString::from(".");
         tmp_name.push(file_name);

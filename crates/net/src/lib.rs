@@ -67,7 +67,7 @@ mod smallm;
 #[cfg(test)]
 mod timing;
 
-pub use checkpoint::read_config;
+pub use checkpoint::{read_config, read_metadata};
 pub use config::{
     AdamConfig, AngleForm, BnMode, InputSpec, NetConfig, OutputScaling, PoseForm, Preset,
 };

@@ -447,12 +447,18 @@ impl Bvh {
         s
     }
 
-    /// Writes the file (to a temporary name, then renamed).
+    /// Writes the file atomically ([`mocap_smpl::write_atomic`]: a temporary file in the same
+    /// folder, synced, then renamed).
     pub fn write(&self, path: &Path) -> Result<()> {
-        let tmp: PathBuf = path.with_extension("bvh.tmp");
-        let io = |e| MocapError::Io { path: path.to_path_buf(), source: e };
-        std::fs::write(&tmp, self.to_text()).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)
+        mocap_smpl::write_atomic(path, self.to_text().as_bytes()).map_err(|e| match e {
+            mocap_smpl::SmplError::Io { source, .. } => {
+                MocapError::Io { path: path.to_path_buf(), source }
+            }
+            other => MocapError::Io {
+                path: path.to_path_buf(),
+                source: std::io::Error::other(other.to_string()),
+            },
+        })
     }
 
     /// Local rotation of joint `j` in frame `f` from its rotation channels.

@@ -13,9 +13,14 @@ struct Args {
     /// The pipeline or suite file (RON).
     #[arg(required_unless_present = "kinds")]
     pipeline: Option<PathBuf>,
-    /// Output folder (created; a training run resumes from its checkpoint there).
+    /// Output folder (created; a training run resumes from its checkpoint there). Locked while
+    /// the run lasts: a second run into the same folder is refused.
     #[arg(long, default_value = "out/run")]
     out: PathBuf,
+    /// Train from the beginning: remove a Train schedule's checkpoint in the output folder
+    /// instead of resuming from it (needed after changing a setting that shapes training).
+    #[arg(long)]
+    fresh: bool,
     /// Only validate the file, run nothing.
     #[arg(long)]
     check: bool,
@@ -91,9 +96,21 @@ fn run() -> Result<()> {
         println!("{}: valid", pipeline.display());
         return Ok(());
     }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let log = std::fs::File::create(args.out.join("run.log")).context("creating run.log")?;
+    // The folder's lock first: a second run must not touch even the log of the first.
+    let _lock = mocap_graph::folder::FolderLock::acquire(&args.out)?;
+    // Appended: a resumed run keeps the log of the run it resumes.
+    let log_path = args.out.join("run.log");
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("opening {}", log_path.display()))?;
+    {
+        use std::io::Write;
+        let argv: Vec<String> = std::env::args().collect();
+        writeln!(log, "==== pid {}: {}", std::process::id(), argv.join(" "))
+            .with_context(|| format!("writing {}", log_path.display()))?;
+    }
     let filter = || {
         tracing_subscriber::EnvFilter::try_from_default_env()
             .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"))
@@ -112,7 +129,7 @@ fn run() -> Result<()> {
                 .with_filter(filter()),
         )
         .init();
-    let opts = RunOptions { progress: !args.quiet, diagnose: args.diagnose };
+    let opts = RunOptions { progress: !args.quiet, diagnose: args.diagnose, fresh: args.fresh };
     let start = std::time::Instant::now();
     match job {
         Job::One(p) => {

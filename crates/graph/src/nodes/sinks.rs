@@ -265,7 +265,10 @@ impl Node for OverlayWriterNode {
                 joints.map(|(pj, j)| &j[i * pj..(i + 1) * pj]),
             );
             let path = dir.join(format!("{}_{:06}.png", step.sinks.seq_name(f.sequence), f.frame));
-            img.save(&path).map_err(|source| GraphError::Image { path: path.clone(), source })?;
+            let mut png = Vec::new();
+            img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                .map_err(|source| GraphError::Image { path: path.clone(), source })?;
+            crate::writers::write_atomic(&path, &png)?;
             step.sinks.written.push(path);
         }
         Ok(Vec::new())
