@@ -471,3 +471,27 @@ fn a_second_run_into_a_locked_folder_is_refused_and_a_killed_runs_lock_is_not() 
     assert!(left.starts_with(&format!("pid {pid} on ")), "{left}");
     succeed(&file, &out, &[]);
 }
+
+#[test]
+fn rerunning_a_suite_with_a_finished_training_keeps_its_report() {
+    let dir = temp_dir("suite");
+    write_pipeline(&dir, "train.ron", &pipeline(SCHEDULE));
+    let suite = write_pipeline(
+        &dir,
+        "suite.ron",
+        r#"Suite(name: "crash", stages: [(name: "pretrain", pipeline: "train.ron")])"#,
+    );
+    let out = dir.join("out");
+    // The stage's final losses in the report (the row without its seconds column).
+    let row = || -> String {
+        let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+        let line = report.lines().find(|l| l.starts_with("| pretrain |")).unwrap().to_string();
+        let cells: Vec<&str> = line.split('|').collect();
+        cells[cells.len() - 2].trim().to_string()
+    };
+    succeed(&suite, &out, &[]);
+    let first = row();
+    assert!(first.starts_with("sup ") && !first.contains("NaN"), "{first}");
+    succeed(&suite, &out, &[]);
+    assert_eq!(row(), first, "the rerun's report differs");
+}
