@@ -22,7 +22,6 @@
 //! same tensors, losses and curves (the crash tests in `crates/graph/tests/crash.rs` kill runs
 //! at every [`crate::faults`] point and compare).
 
-use crate::curves::RecordedCurves;
 use crate::error::{GraphError, ResultExt};
 use crate::faults::kill_point;
 use crate::registry::Role;
@@ -35,6 +34,7 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+pub use crate::curves::RecordedCurves;
 pub use crate::nodes::predictors::CHECKPOINT;
 
 /// The record's file name beside the checkpoint.
