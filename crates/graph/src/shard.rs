@@ -506,7 +506,12 @@ fn regenerated(rel: &Path) -> bool {
             | "plots/loss.png"
             | "plots/error.png"
     ) || s.starts_with("params/")
-        || rel.file_name().is_some_and(|n| n.to_string_lossy().contains(".tmp"))
+        // The shard's own lock file and an interrupted write's leftovers are not outputs.
+        || s == crate::folder::LOCK_FILE
+        || rel.file_name().is_some_and(|n| {
+            let n = n.to_string_lossy();
+            n.contains(".tmp") || crate::folder::is_temporary(&n)
+        })
 }
 
 /// Every file under `root`, relative to it, sorted.

@@ -99,6 +99,16 @@ pub fn run_sweep(
     if let Some(shard) = opts.shard {
         crate::shard::clear_marker(out, shard, crate::shard::SWEEP_MANIFEST)?;
     }
+    // The shards of a sweep share its folder: each locks its own `NNN/shard-K-of-N/`.
+    let _lock = match opts.shard {
+        Some(_) => None,
+        None => {
+            let lock = crate::folder::FolderLock::acquire(out)?;
+            crate::folder::clean_temporaries(out, &[]);
+            crate::folder::remove_stale_outputs(out)?;
+            Some(lock)
+        }
+    };
     let mut rows = Vec::with_capacity(points.len());
     for (k, (point, p)) in points.iter().zip(&pipelines).enumerate() {
         let run = format!("{k:03}");

@@ -17,9 +17,14 @@ struct Args {
     /// The pipeline or suite file (RON).
     #[arg(required_unless_present = "kinds")]
     pipeline: Option<PathBuf>,
-    /// Output folder (created; a training run resumes from its checkpoint there).
+    /// Output folder (created; a training run resumes from its checkpoint there). Locked while
+    /// the run lasts: a second run into the same folder is refused.
     #[arg(long, default_value = "out/run")]
     out: PathBuf,
+    /// Train from the beginning: remove a Train schedule's checkpoint in the output folder
+    /// instead of resuming from it (needed after changing a setting that shapes training).
+    #[arg(long)]
+    fresh: bool,
     /// Only validate the file, run nothing.
     #[arg(long)]
     check: bool,
@@ -131,16 +136,28 @@ fn run() -> Result<()> {
         Some(s) => args.out.join(s.folder()),
         None => args.out.clone(),
     };
-    std::fs::create_dir_all(&log_dir).with_context(|| format!("creating {}", log_dir.display()))?;
-    let log_file = log_dir.join("run.log");
-    let log = std::fs::File::create(&log_file)
-        .with_context(|| format!("creating {}", log_file.display()))?;
+    // The folder's lock first: a second run must not touch even the log of the first.
+    let _lock = mocap_graph::folder::FolderLock::acquire(&log_dir)?;
+    // Appended: a resumed run keeps the log of the run it resumes.
+    let log_path = log_dir.join("run.log");
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("opening {}", log_path.display()))?;
+    {
+        use std::io::Write;
+        let argv: Vec<String> = std::env::args().collect();
+        writeln!(log, "==== pid {}: {}", std::process::id(), argv.join(" "))
+            .with_context(|| format!("writing {}", log_path.display()))?;
+    }
     init_logging(log);
     let opts = RunOptions {
         progress: !args.quiet,
         diagnose: args.diagnose,
         profile: args.profile,
         shard: args.shard,
+        fresh: args.fresh,
     };
     let start = std::time::Instant::now();
     match job {
@@ -199,6 +216,7 @@ fn merge(args: MergeArgs) -> Result<()> {
         "{}: no such folder (give the --out folder of the sharded run)",
         args.dir.display()
     );
+    let _lock = mocap_graph::folder::FolderLock::acquire(&args.dir)?;
     let log_file = args.dir.join("merge.log");
     let log = std::fs::File::create(&log_file)
         .with_context(|| format!("creating {}", log_file.display()))?;
