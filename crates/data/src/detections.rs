@@ -99,6 +99,12 @@ fn num(v: &Value, path: &Path, field: &str) -> Result<f32> {
     v.as_f64().map(|x| x as f32).ok_or_else(|| DataError::field(path, field, "expected a number"))
 }
 
+/// A pixel coordinate: a number within [`crate::format::MAX_PIXEL_COORDINATE`].
+fn coord(v: &Value, path: &Path, field: &str) -> Result<f32> {
+    let x = num(v, path, field)?;
+    crate::format::check_coordinate(x, path, field)
+}
+
 fn parse_box(v: &Value, path: &Path, field: &str) -> Result<[f32; 4]> {
     let arr = match v.as_array() {
         Some(a) if a.len() == 1 && a[0].is_array() => a[0].as_array(),
@@ -114,7 +120,7 @@ fn parse_box(v: &Value, path: &Path, field: &str) -> Result<[f32; 4]> {
     }
     let mut b = [0.0; 4];
     for (k, x) in arr.iter().enumerate() {
-        b[k] = num(x, path, &format!("{field}[{k}]"))?;
+        b[k] = coord(x, path, &format!("{field}[{k}]"))?;
     }
     Ok(b)
 }
@@ -136,8 +142,8 @@ fn parse_person(p: &Value, path: &Path, field: &str) -> Result<Detection> {
                 DataError::field(path, format!("{f}[{k}]"), "expected [x, y] or [x, y, score]")
             })?;
             pts.push([
-                num(&xy[0], path, &format!("{f}[{k}][0]"))?,
-                num(&xy[1], path, &format!("{f}[{k}][1]"))?,
+                coord(&xy[0], path, &format!("{f}[{k}][0]"))?,
+                coord(&xy[1], path, &format!("{f}[{k}][1]"))?,
             ]);
             conf.push(match xy.get(2) {
                 Some(c) => num(c, path, &format!("{f}[{k}][2]"))?,
@@ -169,9 +175,9 @@ fn parse_person(p: &Value, path: &Path, field: &str) -> Result<Detection> {
             ));
         }
         for (k, c) in arr.chunks(3).enumerate() {
-            let g = |i: usize| num(&c[i], path, &format!("{f}[{}]", 3 * k + i));
-            pts.push([g(0)?, g(1)?]);
-            conf.push(g(2)?);
+            let field = |i: usize| format!("{f}[{}]", 3 * k + i);
+            pts.push([coord(&c[0], path, &field(0))?, coord(&c[1], path, &field(1))?]);
+            conf.push(num(&c[2], path, &field(2))?);
         }
     }
     let layout = KeypointLayout::with_len(pts.len()).ok_or_else(|| {

@@ -199,13 +199,38 @@ where
     write_bytes(path, &bytes)
 }
 
+/// Largest width or height of a frame or mask accepted by the decoders (a header claiming
+/// more is refused before any pixel is allocated).
+pub const MAX_IMAGE_SIDE: u32 = 16384;
+
+/// Most bytes a decoder may allocate for one image (a 16384 x 16384 RGBA frame).
+pub const MAX_IMAGE_BYTES: u64 = 1 << 30;
+
+/// Decodes a PNG or JPEG held in memory, with the size limits [`MAX_IMAGE_SIDE`] and
+/// [`MAX_IMAGE_BYTES`] checked against the header before decoding; `path` and `what` name the
+/// image in errors.
+///
+/// # Errors
+/// [`DataError::Image`] for an unknown format, a corrupt file or a claimed size over the limits.
+pub fn decode_image_bytes(
+    bytes: &[u8],
+    path: &Path,
+    what: &'static str,
+) -> Result<image::DynamicImage> {
+    let err = |message: String| DataError::Image { path: path.to_path_buf(), what, message };
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| err(e.to_string()))?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    limits.max_alloc = Some(MAX_IMAGE_BYTES);
+    reader.limits(limits);
+    reader.decode().map_err(|e| err(e.to_string()))
+}
+
 fn decode_image(path: &Path, what: &'static str) -> Result<image::DynamicImage> {
-    let bytes = read_bytes(path)?;
-    image::load_from_memory(&bytes).map_err(|e| DataError::Image {
-        path: path.to_path_buf(),
-        what,
-        message: e.to_string(),
-    })
+    decode_image_bytes(&read_bytes(path)?, path, what)
 }
 
 /// Reads an RGB image (PNG or JPEG; other colour types are converted).
@@ -255,6 +280,25 @@ pub fn write_openpose(kp: &Keypoints2d, path: &Path) -> Result<()> {
     write_bytes(path, text.as_bytes())
 }
 
+/// Largest magnitude of a keypoint or box coordinate read from a detector's JSON, in pixels:
+/// no frame is a million pixels wide, and larger values (or numbers beyond f32's range, which
+/// become infinite) would make crops of infinite side far from the file that caused them.
+pub const MAX_PIXEL_COORDINATE: f32 = 1e6;
+
+/// `x` if it is a finite pixel coordinate within [`MAX_PIXEL_COORDINATE`], else an error
+/// naming the file and field.
+pub(crate) fn check_coordinate(x: f32, path: &Path, field: &str) -> Result<f32> {
+    if x.is_finite() && x.abs() <= MAX_PIXEL_COORDINATE {
+        Ok(x)
+    } else {
+        Err(DataError::field(
+            path,
+            field,
+            format!("coordinate {x} is outside ±{MAX_PIXEL_COORDINATE} pixels"),
+        ))
+    }
+}
+
 /// Parses an OpenPose JSON document: the person with the largest total confidence.
 /// Returns `None` when the file lists no people. Positions of keypoints with confidence 0 are
 /// kept as written (OpenPose writes 0, 0).
@@ -296,7 +340,14 @@ pub fn parse_openpose(text: &str, path: &Path) -> Result<Option<(Keypoints2d, Op
                 format!("{n} keypoints: expected 25 (BODY_25) or 18 (COCO)"),
             )
         })?;
-        let pts: Vec<[f32; 2]> = nums.chunks(3).map(|c| [c[0], c[1]]).collect();
+        let pts: Vec<[f32; 2]> = nums
+            .chunks(3)
+            .enumerate()
+            .map(|(k, c)| {
+                let at = |i: usize| format!("{field}[{}]", 3 * k + i);
+                Ok([check_coordinate(c[0], path, &at(0))?, check_coordinate(c[1], path, &at(1))?])
+            })
+            .collect::<Result<_>>()?;
         let conf: Vec<f32> = nums.chunks(3).map(|c| c[2]).collect();
         let kp = Keypoints2d::new(pts, conf)
             .map_err(|e| DataError::field(path, &field, e.to_string()))?;

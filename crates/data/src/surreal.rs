@@ -32,9 +32,87 @@ use std::path::{Path, PathBuf};
 /// Reads and parses a `.mat` file.
 pub fn read_mat(path: &Path) -> Result<MatFile> {
     let bytes = std::fs::read(path).map_err(|e| DataError::io(path, "reading", e))?;
-    MatFile::parse(&bytes[..]).map_err(|e| {
+    parse_mat(&bytes, path)
+}
+
+/// Most bytes one compressed array of a `.mat` file may inflate to (SURREAL's largest, one
+/// frame of `gtflow`, is 1.2 MB).
+pub const MAX_MAT_ARRAY_BYTES: u64 = 1 << 28;
+
+/// Parses the bytes of a `.mat` file; `path` only names it in errors. Compressed arrays are
+/// first inflated against [`MAX_MAT_ARRAY_BYTES`] (a small file must not expand to gigabytes:
+/// the parser itself inflates without a limit).
+pub fn parse_mat(bytes: &[u8], path: &Path) -> Result<MatFile> {
+    check_compressed_sizes(bytes, path)?;
+    MatFile::parse(bytes).map_err(|e| {
         DataError::field(path, "file", format!("not a readable MATLAB v5 .mat file: {e}"))
     })
+}
+
+/// Walks the top-level elements of a MATLAB v5 file and inflates each compressed one into a
+/// counting sink, refusing one that expands beyond [`MAX_MAT_ARRAY_BYTES`]. Anything it cannot
+/// walk is left to the parser's own errors.
+fn check_compressed_sizes(bytes: &[u8], path: &Path) -> Result<()> {
+    use std::io::Read;
+    let little = match bytes.get(126..128) {
+        Some(b"IM") => true,
+        Some(b"MI") => false,
+        _ => return Ok(()),
+    };
+    let word = |at: usize| -> Option<u32> {
+        let b: [u8; 4] = bytes.get(at..at + 4)?.try_into().ok()?;
+        Some(if little { u32::from_le_bytes(b) } else { u32::from_be_bytes(b) })
+    };
+    let mut at = 128usize;
+    while let (Some(ty), Some(len)) = (word(at), word(at + 4)) {
+        let start = at + 8;
+        let Some(end) = start.checked_add(len as usize).filter(|&e| e <= bytes.len()) else {
+            return Ok(());
+        };
+        if ty == 15 {
+            let mut z =
+                flate2::read::ZlibDecoder::new(&bytes[start..end]).take(MAX_MAT_ARRAY_BYTES + 1);
+            let n = std::io::copy(&mut z, &mut std::io::sink()).unwrap_or(0);
+            if n > MAX_MAT_ARRAY_BYTES {
+                return Err(DataError::field(
+                    path,
+                    "file",
+                    format!(
+                        "a compressed array at byte {at} expands beyond {MAX_MAT_ARRAY_BYTES} bytes"
+                    ),
+                ));
+            }
+            at = end;
+        } else {
+            at = end.next_multiple_of(8);
+        }
+    }
+    Ok(())
+}
+
+/// Largest magnitude accepted per `_info.mat` field: axis-angle radians for `pose` and
+/// `zrot`, shape coefficients, pixels for `joints2D`, metres for `joints3D` and `camLoc`.
+/// SURREAL's own values stay far inside; anything beyond is a corrupt or foreign file (a pose
+/// of 1e30 would otherwise pose a body kilometres wide without an error).
+const RANGES: [(&str, f64); 6] = [
+    ("pose", 100.0),
+    ("zrot", 100.0),
+    ("shape", 100.0),
+    ("joints2D", 1e6),
+    ("joints3D", 1e4),
+    ("camLoc", 1e4),
+];
+
+fn check_range(path: &Path, name: &str, data: &[f64]) -> Result<()> {
+    let limit = RANGES.iter().find(|(n, _)| *n == name).map_or(f64::INFINITY, |r| r.1);
+    match data.iter().position(|v| !v.is_finite() || v.abs() > limit) {
+        None => Ok(()),
+        Some(bad) => Err(DataError::field(
+            path,
+            name,
+            format!("value {bad} is {}, outside the accepted range ±{limit}", data[bad]),
+        )),
+    }
 }
 
 /// Array `name` of a parsed `.mat` file as f64 (column-major) with its dimensions.
@@ -72,9 +150,7 @@ fn per_frame(mat: &MatFile, path: &Path, name: &str, lead: usize) -> Result<(usi
             ),
         ));
     }
-    if let Some(bad) = data.iter().position(|v| !v.is_finite()) {
-        return Err(DataError::field(path, name, format!("value {bad} is not finite")));
-    }
+    check_range(path, name, &data)?;
     Ok((data.len() / lead, data))
 }
 
@@ -106,8 +182,16 @@ pub struct SurrealInfo {
 impl SurrealInfo {
     /// Reads `<name>_info.mat`.
     pub fn read(path: &Path) -> Result<Self> {
-        let mat = read_mat(path)?;
-        let (t, pose) = per_frame(&mat, path, "pose", 72)?;
+        Self::from_mat(&read_mat(path)?, path)
+    }
+
+    /// The ground truth in a parsed `_info.mat`; `path` names it in errors.
+    ///
+    /// # Errors
+    /// [`DataError::Missing`] for a missing field, [`DataError::Field`] naming the field for a
+    /// wrong shape, frame count or a value out of range.
+    pub fn from_mat(mat: &MatFile, path: &Path) -> Result<Self> {
+        let (t, pose) = per_frame(mat, path, "pose", 72)?;
         let check_t = |name: &str, got: usize| {
             if got == t {
                 Ok(())
@@ -115,13 +199,14 @@ impl SurrealInfo {
                 Err(DataError::field(path, name, format!("{got} frames, but `pose` has {t}")))
             }
         };
-        let (ts, shape) = per_frame(&mat, path, "shape", 10)?;
+        let (ts, shape) = per_frame(mat, path, "shape", 10)?;
         check_t("shape", ts)?;
-        let (t2, j2) = per_frame(&mat, path, "joints2D", 2 * NUM_JOINTS)?;
+        let (t2, j2) = per_frame(mat, path, "joints2D", 2 * NUM_JOINTS)?;
         check_t("joints2D", t2)?;
-        let (t3, j3) = per_frame(&mat, path, "joints3D", 3 * NUM_JOINTS)?;
+        let (t3, j3) = per_frame(mat, path, "joints3D", 3 * NUM_JOINTS)?;
         check_t("joints3D", t3)?;
-        let (_, cam) = mat_f64(&mat, path, "camLoc")?;
+        let (_, cam) = mat_f64(mat, path, "camLoc")?;
+        check_range(path, "camLoc", &cam)?;
         if cam.len() != 3 {
             return Err(DataError::field(
                 path,
@@ -129,7 +214,8 @@ impl SurrealInfo {
                 format!("expected 3 values, got {}", cam.len()),
             ));
         }
-        let (_, zrot) = mat_f64(&mat, path, "zrot")?;
+        let (_, zrot) = mat_f64(mat, path, "zrot")?;
+        check_range(path, "zrot", &zrot)?;
         let zrot: Vec<f32> = match zrot.len() {
             1 => vec![zrot[0] as f32; t],
             n if n == t => zrot.iter().map(|&z| z as f32).collect(),
@@ -141,11 +227,10 @@ impl SurrealInfo {
                 ))
             }
         };
-        let cam_dist = mat_f64(&mat, path, "camDist")
-            .ok()
-            .and_then(|(_, d)| d.first().copied())
-            .unwrap_or(0.0) as f32;
-        let gender = mat_f64(&mat, path, "gender")
+        let cam_dist =
+            mat_f64(mat, path, "camDist").ok().and_then(|(_, d)| d.first().copied()).unwrap_or(0.0)
+                as f32;
+        let gender = mat_f64(mat, path, "gender")
             .map(|(_, g)| g.iter().map(|&x| x as f32).collect())
             .unwrap_or_default();
         let f = |x: f64| x as f32;
@@ -226,7 +311,20 @@ impl SurrealInfo {
         let j = model.rest_joints(&betas).map_err(model_err)?;
         let j0 = model.rest_joints(&vec![0.0; model.num_betas()]).map_err(model_err)?;
         mocap_camera::surreal_ground_truth(&frame, [j[0], j[1], j[2]], [j0[0], j0[1], j0[2]])
-            .map_err(|e| DataError::field(&self.path, "pose", e.to_string()))
+            .map_err(|e| {
+                // The camera crate names its argument; report the clip's field it came from.
+                let field = match &e {
+                    mocap_camera::CameraError::BadParameter { parameter, .. } => match *parameter {
+                        "zrot" => "zrot",
+                        "cam_loc" => "camLoc",
+                        "joints3d_root" => "joints3D",
+                        "root_joint" | "template_root_joint" => "shape",
+                        _ => "pose",
+                    },
+                    _ => "pose",
+                };
+                DataError::field(&self.path, field, format!("frame {t}: {e}"))
+            })
     }
 
     /// Frame `t` as the camera crate's [`SurrealFrame`] (for `surreal_ground_truth`).
@@ -246,7 +344,8 @@ pub fn read_segm(path: &Path, t: usize) -> Result<GrayImage> {
     segm_from(&mat, path, t)
 }
 
-fn segm_from(mat: &MatFile, path: &Path, t: usize) -> Result<GrayImage> {
+/// `segm_{t+1}` of a parsed `_segm.mat` (see [`read_segm`]); `path` names it in errors.
+pub fn segm_from(mat: &MatFile, path: &Path, t: usize) -> Result<GrayImage> {
     let name = format!("segm_{}", t + 1);
     let (dims, data) = mat_f64(mat, path, &name)?;
     if dims.len() != 2 || dims[0] * dims[1] != data.len() {
@@ -269,7 +368,8 @@ pub fn read_gtflow(path: &Path, t: usize) -> Result<FlowField> {
     gtflow_from(&mat, path, t)
 }
 
-fn gtflow_from(mat: &MatFile, path: &Path, t: usize) -> Result<FlowField> {
+/// `gtflow_{t+1}` of a parsed `_gtflow.mat` (see [`read_gtflow`]); `path` names it in errors.
+pub fn gtflow_from(mat: &MatFile, path: &Path, t: usize) -> Result<FlowField> {
     let name = format!("gtflow_{}", t + 1);
     let (dims, data) = mat_f64(mat, path, &name)?;
     if dims.len() != 3 || dims[2] != 2 || dims.iter().product::<usize>() != data.len() {
@@ -394,7 +494,7 @@ impl SurrealClip {
                         what: format!("frame {t} (extract the .mp4 with ffmpeg)"),
                     });
                 }
-                Some(flip_image(&crate::format::read_rgb(&p)?))
+                Some((flip_image(&crate::format::read_rgb(&p)?), p))
             }
             None => None,
         };
@@ -402,6 +502,43 @@ impl SurrealClip {
             Some((p, m)) => Some(flip_image(&segm_from(m, p, t)?)),
             None => None,
         };
+        // Evidence and frame must agree in size (a half-size segmentation would otherwise be
+        // compared with the frame's projections without an error).
+        let sizes = [
+            rgb.as_ref().map(|(im, p)| (p.clone(), "frame".to_string(), im.dimensions())),
+            parts
+                .as_ref()
+                .zip(self.segm.as_ref())
+                .map(|(g, (p, _))| (p.clone(), format!("segm_{}", t + 1), g.dimensions())),
+        ];
+        let flow = match &self.gtflow {
+            Some((p, m)) => Some(flip_flow(&gtflow_from(m, p, t)?)),
+            None => None,
+        };
+        let flow_size = flow.as_ref().zip(self.gtflow.as_ref()).map(|(f, (p, _))| {
+            (p.clone(), format!("gtflow_{}", t + 1), (f.width() as u32, f.height() as u32))
+        });
+        let known: Vec<&(PathBuf, String, (u32, u32))> =
+            sizes.iter().chain(std::iter::once(&flow_size)).flatten().collect();
+        if let Some(first) = known.first() {
+            if let Some(other) = known.iter().find(|o| o.2 != first.2) {
+                return Err(DataError::field(
+                    &other.0,
+                    &other.1,
+                    format!(
+                        "{}x{}, but {} of {} is {}x{}; a clip's frames, segmentation and flow \
+                         must have one size",
+                        other.2 .0,
+                        other.2 .1,
+                        first.1,
+                        first.0.display(),
+                        first.2 .0,
+                        first.2 .1
+                    ),
+                ));
+            }
+        }
+        let rgb = rgb.map(|(im, _)| im);
         let mask = parts.as_ref().and_then(|g| {
             Mask::new(
                 g.width() as usize,
@@ -410,10 +547,6 @@ impl SurrealClip {
             )
             .ok()
         });
-        let flow = match &self.gtflow {
-            Some((p, m)) => Some(flip_flow(&gtflow_from(m, p, t)?)),
-            None => None,
-        };
         Ok(SurrealFrameData { rgb, parts, mask, flow, keypoints })
     }
 }

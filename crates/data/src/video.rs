@@ -186,16 +186,26 @@ impl VideoFolder {
     }
 
     /// Mask of frame `i`.
+    ///
+    /// # Errors
+    /// [`DataError::Missing`] without a mask file, [`DataError::Image`] for an unreadable one,
+    /// [`DataError::Field`] (field `size`) when its size differs from the frame's.
     pub fn mask(&self, i: usize) -> Result<Mask> {
         let s = self.stem(i)?;
         let p = self.masks.dir.join(format!("{s}.png"));
         if !p.exists() {
             return Err(DataError::Missing { path: p, what: format!("mask of frame {i}") });
         }
-        read_mask(&p)
+        let m = read_mask(&p)?;
+        self.same_size(i, &p, (m.width(), m.height()))?;
+        Ok(m)
     }
 
     /// Flow from frame `i` to `i + 1`.
+    ///
+    /// # Errors
+    /// [`DataError::Missing`] without a flow file, [`DataError::Flo`] for a malformed one,
+    /// [`DataError::Field`] (field `size`) when its size differs from the frame's.
     pub fn flow(&self, i: usize) -> Result<FlowField> {
         let s = self.stem(i)?;
         let p = self.flow.dir.join(format!("{s}.flo"));
@@ -205,7 +215,33 @@ impl VideoFolder {
                 what: format!("flow from frame {i} to {}", i + 1),
             });
         }
-        Ok(FlowField::read_flo(&p)?)
+        let f = FlowField::read_flo(&p)?;
+        self.same_size(i, &p, (f.width(), f.height()))?;
+        Ok(f)
+    }
+
+    /// Evidence `file` of frame `i` must have the frame's size (read from its header only).
+    fn same_size(&self, i: usize, file: &Path, size: (usize, usize)) -> Result<()> {
+        let frame = &self.frames[i];
+        let (w, h) = image::image_dimensions(frame).map_err(|e| DataError::Image {
+            path: frame.clone(),
+            what: "RGB frame",
+            message: e.to_string(),
+        })?;
+        if (w as usize, h as usize) == size {
+            Ok(())
+        } else {
+            Err(DataError::field(
+                file,
+                "size",
+                format!(
+                    "{}x{}, but its frame {} is {w}x{h}; evidence must have the frame's size",
+                    size.0,
+                    size.1,
+                    frame.display()
+                ),
+            ))
+        }
     }
 }
 

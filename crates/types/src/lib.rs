@@ -34,6 +34,8 @@ mod flow;
 mod grid;
 mod keypoints;
 mod mask;
+#[cfg(feature = "mutate")]
+pub mod mutate;
 
 pub use body::{BodyParams, NUM_BODY_JOINTS, NUM_JOINTS, POSE_DIM, SMPL_JOINT_NAMES, SMPL_PARENTS};
 pub use crop::{Crop, CropError};
