@@ -46,6 +46,8 @@ pub(crate) struct Recorder {
     total_curve: CurveAcc,
     error_curve: CurveAcc,
     final_losses: Vec<(f64, usize)>,
+    /// Per loss: optimisation steps recorded, and whether any gave a non-zero value.
+    activity: Vec<(usize, bool)>,
 }
 
 impl Recorder {
@@ -62,6 +64,7 @@ impl Recorder {
         Self {
             loss_curves: loss_ids.iter().map(|_| CurveAcc::default()).collect(),
             final_losses: vec![(0.0, 0); loss_ids.len()],
+            activity: vec![(0, false); loss_ids.len()],
             loss_ids,
             loss_pos,
             total_curve: CurveAcc::default(),
@@ -73,7 +76,10 @@ impl Recorder {
     pub(crate) fn record(&mut self, it: usize, losses: &[(usize, f64)], sinks: &mut SinkState) {
         let mut total = 0.0;
         for &(i, v) in losses {
-            self.loss_curves[self.loss_pos[&i]].add(it, v);
+            let j = self.loss_pos[&i];
+            self.loss_curves[j].add(it, v);
+            self.activity[j].0 += 1;
+            self.activity[j].1 |= v != 0.0;
             total += v;
         }
         self.total_curve.add(it, total);
@@ -104,11 +110,63 @@ impl Recorder {
         curves
     }
 
+    /// The losses that were exactly 0 at every optimisation step: they changed nothing, which
+    /// is almost never what the pipeline meant (no evidence reached them, a weight of 0, a
+    /// mask scaled away).
+    pub(crate) fn silent_losses(&self) -> Vec<&str> {
+        self.loss_ids
+            .iter()
+            .zip(&self.activity)
+            .filter(|(_, (steps, nonzero))| *steps > 0 && !nonzero)
+            .map(|(id, _)| id.as_str())
+            .collect()
+    }
+
+    /// Logs a warning for each of [`Recorder::silent_losses`], saying why it may be silent.
+    pub(crate) fn warn_silent_losses(&self) {
+        for id in self.silent_losses() {
+            tracing::warn!(
+                "loss `{id}` was exactly 0 at every step, so it did not change the result: \
+                 check that its evidence reaches it (the source's masks / flow / keypoints: a \
+                 VideoFolder with `flow: Off` has no flow), its `weight`, and for a \
+                 SegmentationLoss that the mask at its `scale` still has foreground pixels"
+            );
+        }
+    }
+
     pub(crate) fn final_losses(&self) -> Vec<(String, f64)> {
         self.loss_ids
             .iter()
             .zip(&self.final_losses)
             .map(|(id, (s, n))| (id.clone(), if *n > 0 { s / *n as f64 } else { f64::NAN }))
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A loss that stayed exactly 0 over every step is reported; one that moved is not, nor is
+    /// a loss that was never optimised (Evaluate).
+    #[test]
+    fn losses_that_stay_zero_are_reported() {
+        let mut r = Recorder {
+            loss_ids: vec!["kpt".into(), "seg".into(), "flow".into()],
+            loss_pos: [(3, 0), (4, 1), (5, 2)].into(),
+            loss_curves: (0..3).map(|_| CurveAcc::default()).collect(),
+            total_curve: CurveAcc::default(),
+            error_curve: CurveAcc::default(),
+            final_losses: vec![(0.0, 0); 3],
+            activity: vec![(0, false); 3],
+        };
+        assert!(r.silent_losses().is_empty());
+        let mut sinks = SinkState::default();
+        for it in 0..3 {
+            r.record(it, &[(3, 1.0 / (it + 1) as f64), (4, 0.0)], &mut sinks);
+        }
+        assert_eq!(r.silent_losses(), ["seg"]);
+        r.record(3, &[(4, 1e-9)], &mut sinks);
+        assert!(r.silent_losses().is_empty());
     }
 }

@@ -213,7 +213,9 @@ pub fn error_chain(e: &dyn std::error::Error) -> Vec<String> {
     let mut cur = e.source();
     while let Some(s) = cur {
         let msg = s.to_string();
-        if out.last() != Some(&msg) {
+        // Errors often quote their source ("x: reading failed: No such file"): print a cause
+        // only when the message before does not already say it.
+        if !out.last().is_some_and(|last| last.contains(&msg)) {
             out.push(msg);
         }
         cur = s.source();

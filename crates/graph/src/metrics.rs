@@ -20,6 +20,7 @@
 //!
 //! Every value is the mean over frames of the per-frame mean.
 
+use crate::error::GraphError;
 use serde::Serialize;
 
 /// Errors of one frame, in millimetres (`surface_mm` is NaN when either mesh is absent).
@@ -199,7 +200,31 @@ pub struct MethodMetrics {
     pub frames: usize,
 }
 
+/// Largest mean error, in mm, a converged run can report: 100 m. Beyond it (or non-finite) the
+/// fit diverged (a learning rate of 1e6 gave 141,855,844 mm with exit status 0).
+pub const MAX_PLAUSIBLE_ERROR_MM: f64 = 1e5;
+
 impl MethodMetrics {
+    /// An error when a mean error is non-finite (with frames evaluated) or above
+    /// [`MAX_PLAUSIBLE_ERROR_MM`]: the run diverged, and its numbers must not pass for a result.
+    ///
+    /// # Errors
+    /// [`GraphError::Invalid`] naming the metric, its value and what to change.
+    pub fn check_plausible(&self) -> Result<(), GraphError> {
+        let all = [("per-joint", self.per_joint_mm), ("reconstruction", self.recon_mm)];
+        for (what, v) in all {
+            if self.frames > 0 && (!v.is_finite() || v > MAX_PLAUSIBLE_ERROR_MM) {
+                return Err(GraphError::Invalid(format!(
+                    "`{}` diverged: mean {what} error {v:.0} mm over {} frames (more than \
+                     {MAX_PLAUSIBLE_ERROR_MM} mm); the metrics were written, but lower the \
+                     schedule's `learning_rate` (or check the losses' weights)",
+                    self.method, self.frames
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// Averages per-frame errors (NaN surface errors are skipped).
     pub fn average(method: &str, frames: &[FrameErrors]) -> Self {
         let mean = |f: fn(&FrameErrors) -> f64| {

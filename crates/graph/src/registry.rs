@@ -69,6 +69,9 @@ pub struct Facts {
     pub crop_size: Option<usize>,
     /// A source's number of sequences, when known in advance (for progress bars).
     pub sequences: Option<usize>,
+    /// A source's frames per sequence, when known in advance (for the memory estimate of
+    /// validation).
+    pub frames: Option<usize>,
     /// A source's description, for logs.
     pub describe: Option<String>,
     /// Settings the node resolves beyond its file (e.g. a source's clip split), recorded under

@@ -516,6 +516,11 @@ impl Run<'_> {
             seconds: start.elapsed().as_secs_f64(),
         };
         write_json(&out.join("summary.json"), &summary)?;
+        self.rec.warn_silent_losses();
+        // A diverged fit fails loudly (its files are written, for inspection).
+        if let Some(m) = &summary.metrics {
+            m.check_plausible()?;
+        }
         Ok(summary)
     }
 }

@@ -29,7 +29,8 @@ pub struct PipelineSpec {
     /// Draw the loss and error curves of the run (`plots/loss.png`, `plots/error.png`).
     #[serde(default)]
     pub plots: bool,
-    /// The nodes, by id.
+    /// The nodes, by id (an id written twice is an error, not "the last one wins").
+    #[serde(deserialize_with = "distinct_keys")]
     pub nodes: BTreeMap<String, NodeSpec>,
     /// What to do with the graph.
     pub schedule: Schedule,
@@ -41,9 +42,44 @@ pub struct PipelineSpec {
 pub struct NodeSpec {
     /// The node kind and its settings.
     pub kind: NodeKind,
-    /// Input port name -> `"node.port"` of the output that feeds it.
-    #[serde(default)]
+    /// Input port name -> `"node.port"` of the output that feeds it (each port once).
+    #[serde(default, deserialize_with = "distinct_keys")]
     pub inputs: BTreeMap<String, String>,
+}
+
+/// A map whose keys must be distinct: RON (like serde's own map impls) would silently keep the
+/// last of two entries with one key, so a node id or input port written twice is refused here,
+/// at the second occurrence (the parser's error carries its position).
+fn distinct_keys<'de, D, V>(d: D) -> Result<BTreeMap<String, V>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    V: Deserialize<'de>,
+{
+    struct Distinct<V>(std::marker::PhantomData<V>);
+    impl<'de, V: Deserialize<'de>> serde::de::Visitor<'de> for Distinct<V> {
+        type Value = BTreeMap<String, V>;
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("a map of distinct string keys")
+        }
+        fn visit_map<A: serde::de::MapAccess<'de>>(
+            self,
+            mut a: A,
+        ) -> Result<Self::Value, A::Error> {
+            let mut map = BTreeMap::new();
+            while let Some(key) = a.next_key::<String>()? {
+                if map.contains_key(&key) {
+                    return Err(serde::de::Error::custom(format!(
+                        "`{key}` is written twice in one map (node ids and input ports must be \
+                         distinct; the second would silently replace the first)"
+                    )));
+                }
+                let value = a.next_value()?;
+                map.insert(key, value);
+            }
+            Ok(map)
+        }
+    }
+    d.deserialize_map(Distinct(std::marker::PhantomData))
 }
 
 /// BatchNorm statistics during test-time adaptation.

@@ -84,6 +84,7 @@ pub fn load_suite_with(
         message: e.code.to_string(),
         hint: Some("a suite is `Suite(stages: [(name: \"..\", pipeline: \"..\"), ..])`".into()),
     })?;
+    check_stage_names(path, text, &suite)?;
     let dir = path.parent().unwrap_or_else(|| Path::new("."));
     let mut pipelines = Vec::new();
     let mut used = vec![false; overrides.len()];
@@ -112,6 +113,48 @@ pub fn load_suite_with(
         });
     }
     Ok(LoadedSuite { file: path.to_path_buf(), suite, pipelines })
+}
+
+/// Stage names are folder names under the suite's output folder: one path component of
+/// letters, digits, `-`, `_` and `.` (not `.` or `..`), and distinct, so no stage writes
+/// outside `--out` or over another stage.
+fn check_stage_names(path: &Path, text: &str, suite: &Suite) -> Result<(), PipelineError> {
+    let src = crate::source::SourceText::new(text);
+    let fail = |name: &str, message: String| {
+        let at = src.find_string(0, name).map(|o| src.location(o));
+        Err(PipelineError {
+            file: path.to_path_buf(),
+            location: at,
+            message,
+            hint: Some(
+                "a stage name is a folder name under --out: letters, digits, `-`, `_`, `.`".into(),
+            ),
+        })
+    };
+    if suite.stages.is_empty() {
+        return Err(PipelineError {
+            file: path.to_path_buf(),
+            location: None,
+            message: "the suite has no stages".into(),
+            hint: Some("a suite is `Suite(stages: [(name: \"..\", pipeline: \"..\"), ..])`".into()),
+        });
+    }
+    for (k, s) in suite.stages.iter().enumerate() {
+        let n = s.name.as_str();
+        let ok_chars = n.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c));
+        if n.is_empty() || n == "." || n == ".." || !ok_chars {
+            return fail(n, format!("stage name {n:?} is not a plain folder name"));
+        }
+        if suite.stages[..k].iter().any(|o| o.name == s.name) {
+            return fail(
+                n,
+                format!(
+                    "two stages are named {n:?}: the second would overwrite the first's folder"
+                ),
+            );
+        }
+    }
+    Ok(())
 }
 
 /// Runs every stage into `out/<stage>` and writes the report.

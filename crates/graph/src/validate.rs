@@ -94,10 +94,12 @@ impl Pipeline {
             hint: parse_hint(&e.code),
         })?;
         let checker = Checker { file: &file, src: SourceText::new(text), spec: &spec };
+        checker.nodes()?;
         let edges = checker.edges()?;
         checker.settings()?;
         let order = checker.order(&edges)?;
         checker.schedule()?;
+        checker.memory()?;
         let name = spec.name.clone().unwrap_or_else(|| {
             file.file_stem().map_or_else(|| "pipeline".into(), |s| s.to_string_lossy().into_owned())
         });
@@ -140,25 +142,69 @@ impl Checker<'_> {
         self.src.find_map_key(nodes, id)
     }
 
+    /// A pipeline has nodes and exactly one source.
+    fn nodes(&self) -> Result<(), PipelineError> {
+        let at = self.src.find_field(0, "nodes");
+        if self.spec.nodes.is_empty() {
+            return Err(self.error(
+                at,
+                "the pipeline has no nodes".into(),
+                Some("see pipelines/README.md for a complete example".into()),
+            ));
+        }
+        let sources: Vec<&str> = self
+            .spec
+            .nodes
+            .iter()
+            .filter(|(_, n)| n.kind.role() == Role::Source)
+            .map(|(id, _)| id.as_str())
+            .collect();
+        let kinds = "SyntheticSequences, SurrealClips or VideoFolder";
+        match sources.as_slice() {
+            [_] => Ok(()),
+            [] => Err(self.error(
+                at,
+                "the pipeline has no source node".into(),
+                Some(format!("add one source ({kinds}) to feed the other nodes")),
+            )),
+            [_, second, ..] => Err(self.error(
+                self.node_at(second).or(at),
+                format!(
+                    "the pipeline has {} source nodes ({}); a pipeline reads one source",
+                    sources.len(),
+                    sources.iter().map(|s| format!("`{s}`")).collect::<Vec<_>>().join(", ")
+                ),
+                Some("run each source in its own pipeline (a Suite runs several)".into()),
+            )),
+        }
+    }
+
+    /// Every input resolved to a typed edge. Positions for error messages are looked up only
+    /// when there is an error (each lookup scans the text), so validation stays linear in the
+    /// size of the pipeline.
     fn edges(&self) -> Result<Vec<Edge>, PipelineError> {
         let mut edges = Vec::new();
         for (id, node) in &self.spec.nodes {
-            let node_at = self.node_at(id);
+            let node_at = || self.node_at(id);
+            let inputs_at = || node_at().and_then(|at| self.src.find_field(at, "inputs"));
             let sig = node.kind.signature();
-            let inputs_at = node_at.and_then(|at| self.src.find_field(at, "inputs"));
             for (port, source) in &node.inputs {
-                let port_at = inputs_at.and_then(|at| self.src.find_map_key(at, port)).or(node_at);
+                let port_at =
+                    || inputs_at().and_then(|at| self.src.find_map_key(at, port)).or_else(node_at);
                 let Some(input) = find_port(sig.inputs, port) else {
                     return Err(self.error(
-                        port_at,
+                        port_at(),
                         format!("node `{id}` ({}) has no input `{port}`", node.kind.name()),
                         Some(port_hint(port, sig.inputs, "inputs")),
                     ));
                 };
-                let source_at = port_at.and_then(|at| self.src.find_string(at, source)).or(port_at);
+                let source_at = || {
+                    let p = port_at();
+                    p.and_then(|at| self.src.find_string(at, source)).or(p)
+                };
                 let Some((from, from_port)) = source.split_once('.') else {
                     return Err(self.error(
-                        source_at,
+                        source_at(),
                         format!(
                             "input `{id}.{port}` comes from `{source}`, which is not `node.port`"
                         ),
@@ -171,7 +217,7 @@ impl Checker<'_> {
                 let Some(producer) = self.spec.nodes.get(from) else {
                     let ids: Vec<&str> = self.spec.nodes.keys().map(String::as_str).collect();
                     return Err(self.error(
-                        source_at,
+                        source_at(),
                         format!("input `{id}.{port}` comes from unknown node `{from}`"),
                         Some(name_hint(from, &ids, "nodes")),
                     ));
@@ -179,7 +225,7 @@ impl Checker<'_> {
                 let out_sig = producer.kind.signature();
                 let Some(output) = find_port(out_sig.outputs, from_port) else {
                     return Err(self.error(
-                        source_at,
+                        source_at(),
                         format!(
                             "node `{from}` ({}) has no output `{from_port}`",
                             producer.kind.name()
@@ -189,7 +235,7 @@ impl Checker<'_> {
                 };
                 if output.ty != input.ty {
                     return Err(self.error(
-                        source_at,
+                        source_at(),
                         format!(
                             "`{source}` carries {} but input `{id}.{port}` takes {}",
                             output.ty, input.ty
@@ -208,7 +254,7 @@ impl Checker<'_> {
                 sig.inputs.iter().find(|p| p.required && !node.inputs.contains_key(p.name))
             {
                 return Err(self.error(
-                    inputs_at.or(node_at),
+                    inputs_at().or_else(node_at),
                     format!(
                         "node `{id}` ({}) needs input `{}` ({})",
                         node.kind.name(),
@@ -244,16 +290,20 @@ impl Checker<'_> {
         for e in edges {
             *indegree.entry(e.to.as_str()).or_default() += 1;
         }
+        let mut consumers: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+        for e in edges {
+            consumers.entry(e.from.as_str()).or_default().push(e.to.as_str());
+        }
         let mut ready: std::collections::BTreeSet<&str> =
             indegree.iter().filter(|(_, &d)| d == 0).map(|(&id, _)| id).collect();
         let mut order = Vec::with_capacity(indegree.len());
         while let Some(id) = ready.pop_first() {
             order.push(id.to_string());
-            for e in edges.iter().filter(|e| e.from == id) {
-                let d = indegree.entry(e.to.as_str()).or_default();
+            for &to in consumers.get(id).map_or(&[][..], Vec::as_slice) {
+                let d = indegree.entry(to).or_default();
                 *d -= 1;
                 if *d == 0 {
-                    ready.insert(e.to.as_str());
+                    ready.insert(to);
                 }
             }
         }
@@ -269,6 +319,100 @@ impl Checker<'_> {
         ))
     }
 
+    /// What the run would hold in memory against this machine's memory, so that a setting no
+    /// machine can satisfy (`frames: 1000000000`, a Train over `u64::MAX` sequences,
+    /// `pairs_per_batch: 100000`) is refused here instead of aborting on allocation. The
+    /// estimate is a lower bound ([`sample_bytes`], [`activation_bytes`]).
+    fn memory(&self) -> Result<(), PipelineError> {
+        let Some((sid, source)) =
+            self.spec.nodes.iter().find(|(_, n)| n.kind.role() == Role::Source)
+        else {
+            return Ok(());
+        };
+        let facts = source.kind.facts();
+        let crop = facts.crop_size.unwrap_or(crate::nodes::source::DEFAULT_CROP);
+        let per_frame = sample_bytes(crop);
+        let per_sample = self
+            .spec
+            .nodes
+            .values()
+            .find_map(|n| match &n.kind {
+                NodeKind::Regressor(r) => Some(activation_bytes(r.preset, crop)),
+                _ => None,
+            })
+            .unwrap_or(0.0);
+        let frames = facts.frames.map(|f| f as f64);
+        let sequences = facts.sequences.unwrap_or(1) as f64;
+        let limit = machine_memory() as f64;
+        let source_at = |field: &str| {
+            let at = self.node_at(sid);
+            at.and_then(|a| self.src.find_field(a, field)).or(at)
+        };
+        let too_much = |at: Option<usize>, what: String, bytes: f64, hint: &str| {
+            Err(self.error(
+                at,
+                format!(
+                    "{what} would need at least {} of memory, more than this machine's {}",
+                    gib(bytes),
+                    gib(limit)
+                ),
+                Some(hint.to_string()),
+            ))
+        };
+        // The prepared frames the run holds at once: Train keeps every sequence, the other
+        // schedules the sequence being fitted and the ones the source prepares ahead.
+        if let Some(frames) = frames {
+            let (held, what) = match self.spec.schedule {
+                Schedule::Train { .. } => (
+                    frames * sequences,
+                    format!(
+                        "source `{sid}`: Train holds all {sequences} sequences x {frames} frames \
+                         ({:.1} MiB per frame at crop {crop})",
+                        per_frame / (1u64 << 20) as f64
+                    ),
+                ),
+                _ => (
+                    frames * 3.0,
+                    format!(
+                        "source `{sid}`: {frames} frames per sequence ({:.1} MiB per frame at \
+                         crop {crop}, up to 3 sequences prepared at once)",
+                        per_frame / (1u64 << 20) as f64
+                    ),
+                ),
+            };
+            if held * per_frame > limit {
+                let field = if frames * per_frame * 3.0 > limit { "frames" } else { "sequences" };
+                return too_much(
+                    source_at(field),
+                    what,
+                    held * per_frame,
+                    "lower the source's `frames` / `sequences` (or `max_frames`)",
+                );
+            }
+        }
+        // The samples of one step through the network (its activations for the backward pass).
+        let at = self.src.find_field(0, "schedule");
+        let (batch, field) = match self.spec.schedule {
+            Schedule::Train { batch, .. } => (batch as f64, "batch"),
+            Schedule::Adapt { pairs_per_batch, .. } => {
+                (2.0 * pairs_per_batch as f64, "pairs_per_batch")
+            }
+            Schedule::Optimize { .. } | Schedule::Evaluate => (0.0, ""),
+        };
+        let step = batch * (per_sample + per_frame);
+        if step > limit {
+            return too_much(
+                at.and_then(|a| self.src.find_field(a, field)).or(at),
+                format!(
+                    "`{field}`: one step of {batch} samples through the regressor at crop {crop}"
+                ),
+                step,
+                "lower the schedule's batch",
+            );
+        }
+        Ok(())
+    }
+
     fn schedule(&self) -> Result<(), PipelineError> {
         let kinds: Vec<&NodeKind> = self.spec.nodes.values().map(|n| &n.kind).collect();
         let has = |f: fn(&NodeKind) -> bool| kinds.iter().any(|k| f(k));
@@ -279,7 +423,17 @@ impl Checker<'_> {
         match &self.spec.schedule {
             Schedule::Train { epochs, batch, learning_rate, final_learning_rate } => {
                 positive_usize("epochs", *epochs).map_err(|p| self.error(at, p, None))?;
-                positive_usize("batch", *batch).map_err(|p| self.error(at, p, None))?;
+                if *batch < 2 {
+                    return Err(self.error(
+                        at,
+                        format!("`batch` must be at least 2, got {batch}"),
+                        Some(
+                            "BatchNorm needs two samples per step: a batch of 1 would take no \
+                             step and save the initial weights"
+                                .into(),
+                        ),
+                    ));
+                }
                 positive_f32("learning_rate", *learning_rate)
                     .map_err(|p| self.error(at, p, None))?;
                 if let Some(end) = final_learning_rate {
@@ -318,6 +472,103 @@ impl Checker<'_> {
                 }
             }
             Schedule::Evaluate => {}
+        }
+        Ok(())
+    }
+}
+
+/// Bytes of one prepared frame: crop RGB planes and heat maps (f32) plus the full frame's RGB,
+/// mask and flow at SURREAL's 320 x 240 (a lower bound for real video; the estimate only has
+/// to catch requests no machine can hold).
+fn sample_bytes(crop: usize) -> f64 {
+    let c2 = (crop * crop) as f64;
+    4.0 * c2 * (3 + crate::sample::HEATMAPS) as f64 + 320.0 * 240.0 * (3.0 + 1.0 + 8.0)
+}
+
+/// Bytes of the network's activations kept for the backward pass of one sample: a rough lower
+/// bound of `base width x crop^2` floats over the blocks (8 full-resolution equivalents).
+fn activation_bytes(preset: crate::schema::NetPreset, crop: usize) -> f64 {
+    let width = match preset {
+        crate::schema::NetPreset::Paper => 64.0,
+        crate::schema::NetPreset::Light => 16.0,
+        crate::schema::NetPreset::Tiny => 2.0,
+    };
+    4.0 * 8.0 * width * (crop * crop) as f64
+}
+
+/// This machine's memory in bytes (`MemTotal` of `/proc/meminfo`; 16 GiB where that is not
+/// available).
+pub fn machine_memory() -> u64 {
+    std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|t| {
+            t.lines().find_map(|l| {
+                let kb = l.strip_prefix("MemTotal:")?.trim().strip_suffix("kB")?.trim();
+                kb.parse::<u64>().ok().map(|k| k * 1024)
+            })
+        })
+        .unwrap_or(16 << 30)
+}
+
+fn gib(bytes: f64) -> String {
+    if bytes >= 1e6 * (1u64 << 30) as f64 {
+        format!("{:.1e} GiB", bytes / (1u64 << 30) as f64)
+    } else {
+        format!("{:.1} GiB", bytes / (1u64 << 30) as f64)
+    }
+}
+
+impl Pipeline {
+    /// Checks that the files and folders the pipeline names exist: a regressor `checkpoint`
+    /// given as a path (not `"@stage"`, which an earlier suite stage writes), the body `model`,
+    /// the sources' `root` and motion-capture `dir`. `graph-run --check` runs it; a run would
+    /// otherwise stop at the first missing file after starting.
+    ///
+    /// # Errors
+    /// A [`PipelineError`] at the setting, naming the missing path.
+    pub fn check_files(&self) -> Result<(), PipelineError> {
+        let checker =
+            Checker { file: &self.file, src: SourceText::new(&self.text), spec: &self.spec };
+        for (id, node) in &self.spec.nodes {
+            let mut wanted: Vec<(&'static str, &Path, &str)> = Vec::new();
+            match &node.kind {
+                NodeKind::Regressor(r) => {
+                    if let Some(ck) = r.checkpoint.as_deref() {
+                        if !ck.to_string_lossy().starts_with('@') {
+                            wanted.push(("checkpoint", ck, "checkpoint file"));
+                        }
+                    }
+                }
+                NodeKind::Smpl(s) => {
+                    if let Some(m) = s.model.as_deref() {
+                        wanted.push(("model", m, "body model file (.npz or .pkl)"));
+                    }
+                }
+                NodeKind::SurrealClips(s) => {
+                    wanted.push(("root", &s.root, "folder of SURREAL clips"))
+                }
+                NodeKind::VideoFolder(s) => wanted.push(("root", &s.root, "video folder or file")),
+                NodeKind::SyntheticSequences(s) => {
+                    if let Some(m) = s.motion.mocap() {
+                        wanted.push(("motion", &m.dir, "motion-capture folder"));
+                    }
+                }
+                _ => {}
+            }
+            for (field, path, what) in wanted {
+                if !path.exists() {
+                    let at = checker.node_at(id);
+                    return Err(checker.error(
+                        at.and_then(|a| checker.src.find_field(a, field)).or(at),
+                        format!(
+                            "node `{id}` ({}): `{field}`: {} does not exist (expected a {what})",
+                            node.kind.name(),
+                            path.display()
+                        ),
+                        Some("paths are relative to the folder graph-run runs in".into()),
+                    ));
+                }
+            }
         }
         Ok(())
     }
@@ -379,22 +630,28 @@ fn edit_distance(a: &str, b: &str) -> usize {
 
 /// One cycle among the nodes Kahn's algorithm could not order, as a closed path of ids.
 fn find_cycle(edges: &[Edge], ordered: &[String]) -> Vec<String> {
-    let left: Vec<&str> =
-        edges.iter().map(|e| e.to.as_str()).filter(|id| !ordered.iter().any(|o| o == id)).collect();
-    let Some(&start) = left.iter().min() else { return Vec::new() };
+    let done: std::collections::HashSet<&str> = ordered.iter().map(String::as_str).collect();
+    let left: std::collections::BTreeSet<&str> =
+        edges.iter().map(|e| e.to.as_str()).filter(|id| !done.contains(id)).collect();
+    let Some(&start) = left.first() else { return Vec::new() };
+    // The smallest unordered predecessor of each unordered node.
+    let mut pred: std::collections::HashMap<&str, &str> = std::collections::HashMap::new();
+    for e in edges {
+        let (to, from) = (e.to.as_str(), e.from.as_str());
+        if left.contains(to) && left.contains(from) {
+            let p = pred.entry(to).or_insert(from);
+            *p = (*p).min(from);
+        }
+    }
     // Every unordered node has an unordered predecessor; walking predecessors must revisit one.
     let mut path = vec![start];
+    let mut on_path: std::collections::HashMap<&str, usize> = [(start, 0)].into();
     loop {
         let cur = path[path.len() - 1];
-        let Some(prev) = edges
-            .iter()
-            .filter(|e| e.to == cur && left.contains(&e.from.as_str()))
-            .map(|e| e.from.as_str())
-            .min()
-        else {
+        let Some(&prev) = pred.get(cur) else {
             return path.iter().rev().map(|s| s.to_string()).collect();
         };
-        if let Some(i) = path.iter().position(|&p| p == prev) {
+        if let Some(&i) = on_path.get(prev) {
             let mut cycle: Vec<String> = path[i..].iter().rev().map(|s| s.to_string()).collect();
             let first =
                 cycle.iter().enumerate().min_by_key(|(_, id)| id.as_str()).map_or(0, |(k, _)| k);
@@ -402,6 +659,7 @@ fn find_cycle(edges: &[Edge], ordered: &[String]) -> Vec<String> {
             cycle.push(cycle[0].clone());
             return cycle;
         }
+        on_path.insert(prev, path.len());
         path.push(prev);
     }
 }

@@ -233,14 +233,15 @@ fn synthetic_source_emits_every_port_for_every_frame() {
 #[test]
 fn surreal_source_delivers_frames_with_ground_truth() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/tests/data/surreal");
-    let seq = source_frames::<SurrealClips>(&SurrealSettings { root, max_frames: Some(2) });
+    let seq =
+        source_frames::<SurrealClips>(&SurrealSettings { root, max_frames: Some(2), crop: 128 });
     assert_eq!(seq.frames.len(), 2);
     assert!(seq.frames.iter().all(|s| s.truth.is_some() && s.mask.is_some()));
     assert!(
         seq.frames[0].flow.is_some() && seq.frames[1].flow.is_none(),
         "no flow past the last frame"
     );
-    let missing = SurrealSettings { root: "/nonexistent".into(), max_frames: None };
+    let missing = SurrealSettings { root: "/nonexistent".into(), max_frames: None, crop: 128 };
     let Built::Source(src) = SurrealClips::build(&missing, &ctx(Path::new("."))).unwrap() else {
         panic!()
     };

@@ -81,13 +81,22 @@ fn run() -> Result<()> {
     } else if !axes.is_empty() {
         for point in mocap_graph::sweep::grid(&axes) {
             let all: Vec<_> = overrides.iter().chain(&point).cloned().collect();
-            Pipeline::parse_with(&text, &pipeline, &all)?;
+            let p = Pipeline::parse_with(&text, &pipeline, &all)?;
+            if args.check {
+                p.check_files()?;
+            }
         }
         Job::Sweep
     } else {
         Job::One(Box::new(Pipeline::parse_with(&text, &pipeline, &overrides)?))
     };
     if args.check {
+        // The files the pipelines name must exist (a run would stop at the first missing one).
+        match &job {
+            Job::One(p) => p.check_files()?,
+            Job::Suite(s) => s.pipelines.iter().try_for_each(Pipeline::check_files)?,
+            Job::Sweep => {}
+        }
         println!("{}: valid", pipeline.display());
         return Ok(());
     }

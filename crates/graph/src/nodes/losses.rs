@@ -178,10 +178,14 @@ impl NodeDef for SegmentationLoss {
                 format!("must be in [0, 1], got {}", s.alpha),
             ));
         }
-        if !(s.scale > 0.0 && s.scale <= 1.0) {
+        if !(s.scale >= MIN_MASK_SCALE && s.scale <= 1.0) {
             return Err(SettingsProblem::new(
                 "scale",
-                format!("must be in (0, 1], got {}", s.scale),
+                format!(
+                    "must be in [{MIN_MASK_SCALE}, 1], got {} (below 1/32 a 320 x 240 mask \
+                     shrinks to a few pixels and the loss stays 0)",
+                    s.scale
+                ),
             ));
         }
         Ok(())
@@ -191,6 +195,9 @@ impl NodeDef for SegmentationLoss {
         Ok(Built::Node(Box::new(SegmentationLossNode::new(s))))
     }
 }
+
+/// The smallest mask scale of a [`SegmentationLoss`]: 1/32.
+pub const MIN_MASK_SCALE: f32 = 1.0 / 32.0;
 
 /// The running segmentation loss (caches each frame's distance transforms).
 pub struct SegmentationLossNode {

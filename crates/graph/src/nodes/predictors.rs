@@ -43,6 +43,24 @@ pub enum NetPreset {
     Tiny,
 }
 
+/// The network crate's preset of a pipeline's preset setting.
+fn preset_of(p: NetPreset) -> mocap_net::Preset {
+    match p {
+        NetPreset::Paper => mocap_net::Preset::Paper,
+        NetPreset::Light => mocap_net::Preset::Light,
+        NetPreset::Tiny => mocap_net::Preset::Tiny,
+    }
+}
+
+/// The pipeline's preset setting of a network crate preset.
+fn preset_setting(p: mocap_net::Preset) -> NetPreset {
+    match p {
+        mocap_net::Preset::Paper => NetPreset::Paper,
+        mocap_net::Preset::Light => NetPreset::Light,
+        mocap_net::Preset::Tiny => NetPreset::Tiny,
+    }
+}
+
 /// Settings of [`Regressor`].
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -102,12 +120,7 @@ impl RegressorNode {
             Some(path) => mocap_net::Regressor::load(path)
                 .with_context(|| format!("loading the regressor checkpoint {}", path.display()))?,
             None => {
-                let preset = match s.preset {
-                    NetPreset::Paper => mocap_net::Preset::Paper,
-                    NetPreset::Light => mocap_net::Preset::Light,
-                    NetPreset::Tiny => mocap_net::Preset::Tiny,
-                };
-                let mut cfg = NetConfig::new(preset);
+                let mut cfg = NetConfig::new(preset_of(s.preset));
                 cfg.input.size = input_size;
                 cfg.input.heatmaps = crate::sample::HEATMAPS;
                 cfg.seed = seed;
@@ -117,12 +130,29 @@ impl RegressorNode {
                 mocap_net::Regressor::new(cfg).context("building the regressor")?
             }
         };
+        let wanted = preset_of(s.preset);
+        if let Some(path) = &checkpoint {
+            if net.config().preset != wanted {
+                return Err(GraphError::Invalid(format!(
+                    "the regressor is set to preset {:?} but its checkpoint {} holds preset {:?} \
+                     (set `preset: {:?}` or name a {:?} checkpoint)",
+                    s.preset,
+                    path.display(),
+                    preset_setting(net.config().preset),
+                    preset_setting(net.config().preset),
+                    s.preset
+                )));
+            }
+        }
         if net.config().input.size != input_size {
             return Err(GraphError::Invalid(format!(
                 "the regressor takes {} px crops but the source makes {} px crops (set the \
-                 source's `crop`)",
+                 source's `crop`: `crop: {}` for SyntheticSequences and SurrealClips, \
+                 `crop: (size: {})` for VideoFolder)",
                 net.config().input.size,
-                input_size
+                input_size,
+                net.config().input.size,
+                net.config().input.size
             )));
         }
         let initial = match checkpoint {

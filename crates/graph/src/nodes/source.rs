@@ -54,8 +54,17 @@ pub fn emit(batch: &[Sample], with_gt: bool) -> Outputs {
     out
 }
 
-/// The crop size sources other than [`SyntheticSequences`] cut.
+/// The crop size sources cut by default.
 pub const DEFAULT_CROP: usize = 128;
+
+/// A source's crop side: 32..=1024 pixels (the network's input size).
+fn check_crop(crop: usize) -> Result<(), SettingsProblem> {
+    if (32..=1024).contains(&crop) {
+        Ok(())
+    } else {
+        Err(SettingsProblem::new("crop", format!("must be 32..=1024 pixels, got {crop}")))
+    }
+}
 
 fn default_crop() -> usize {
     DEFAULT_CROP
@@ -129,12 +138,7 @@ impl NodeDef for SyntheticSequences {
                 format!("must be at least 2 (frame pairs), got {}", s.frames),
             ));
         }
-        if !(32..=1024).contains(&s.crop) {
-            return Err(SettingsProblem::new(
-                "crop",
-                format!("must be 32..=1024 pixels, got {}", s.crop),
-            ));
-        }
+        check_crop(s.crop)?;
         if let MotionSource::Mix { fraction, .. } = &s.motion {
             if !(0.0..=1.0).contains(fraction) {
                 return Err(SettingsProblem::new(
@@ -154,6 +158,7 @@ impl NodeDef for SyntheticSequences {
         Facts {
             crop_size: Some(s.crop),
             sequences: Some(s.sequences),
+            frames: Some(s.frames),
             describe: Some(format!(
                 "{:?} x{} sequences of {} frames, {} motion",
                 s.preset,
@@ -224,6 +229,9 @@ pub struct SurrealSettings {
     /// At most this many frames per clip.
     #[serde(default)]
     pub max_frames: Option<usize>,
+    /// Side of the square person crop in pixels (the regressor's input size).
+    #[serde(default = "default_crop")]
+    pub crop: usize,
 }
 
 /// SURREAL clips from disk (`*_info.mat` with their frames, segmentation and flow).
@@ -233,7 +241,7 @@ impl NodeDef for SurrealClips {
     type Settings = SurrealSettings;
     const NAME: &'static str = "SurrealClips";
     const DOC: &'static str = "SURREAL clips from a folder, with their ground truth.";
-    const SETTINGS: &'static str = "`root` (folder of `*_info.mat` clips with `_segm.mat`, `_gtflow.mat`, frames extracted to `<clip>/`), `max_frames`; every frame left-right flipped (`mocap_data::surreal`), the truth posed with the pipeline's body model";
+    const SETTINGS: &'static str = "`root` (folder of `*_info.mat` clips with `_segm.mat`, `_gtflow.mat`, frames extracted to `<clip>/`), `max_frames`, `crop` (px, 128); every frame left-right flipped (`mocap_data::surreal`), the truth posed with the pipeline's body model";
     const ROLE: Role = Role::Source;
     const INPUTS: &'static [Port] = &[];
     const OUTPUTS: &'static [Port] = WITH_GT;
@@ -242,12 +250,13 @@ impl NodeDef for SurrealClips {
         if s.max_frames == Some(0) {
             return Err(SettingsProblem::new("max_frames", "must be at least 1"));
         }
-        Ok(())
+        check_crop(s.crop)
     }
 
     fn facts(s: &SurrealSettings) -> Facts {
         Facts {
-            crop_size: Some(DEFAULT_CROP),
+            crop_size: Some(s.crop),
+            frames: s.max_frames,
             describe: Some(s.root.display().to_string()),
             ..Facts::default()
         }
@@ -346,10 +355,25 @@ impl NodeDef for VideoFolder {
     const INPUTS: &'static [Port] = &[];
     const OUTPUTS: &'static [Port] = WITHOUT_GT;
 
+    fn validate(s: &VideoFolderSettings) -> Result<(), SettingsProblem> {
+        check_crop(s.crop.size as usize)?;
+        if !(s.crop.margin.is_finite() && s.crop.margin > 0.0 && s.crop.margin <= 100.0) {
+            return Err(SettingsProblem::new(
+                "crop",
+                format!("`margin` must be in (0, 100], got {}", s.crop.margin),
+            ));
+        }
+        if s.max_frames == Some(0) {
+            return Err(SettingsProblem::new("max_frames", "must be at least 1"));
+        }
+        Ok(())
+    }
+
     fn facts(s: &VideoFolderSettings) -> Facts {
         Facts {
             crop_size: Some(s.crop.size as usize),
             sequences: Some(1),
+            frames: s.max_frames,
             describe: Some(s.root.display().to_string()),
             ..Facts::default()
         }
