@@ -59,6 +59,30 @@ fn moment_names(param: &str) -> (String, String) {
     (format!("{param}.adam_m"), format!("{param}.adam_v"))
 }
 
+/// `bytes` (a serialised safetensors file) with its `__metadata__` object, written as
+/// `unsorted`, replaced by the same entries sorted by key (the same length, so no offset
+/// moves). Unchanged when the text is not found in the header.
+fn sort_metadata(mut bytes: Vec<u8>, unsorted: &str) -> Vec<u8> {
+    let Ok(map) = serde_json::from_str::<std::collections::BTreeMap<String, String>>(unsorted)
+    else {
+        return bytes;
+    };
+    let Ok(sorted) = serde_json::to_string(&map) else { return bytes };
+    let header_len = bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .map_or(0, |b: [u8; 8]| u64::from_le_bytes(b) as usize);
+    let header_end = (8 + header_len).min(bytes.len());
+    let needle = unsorted.as_bytes();
+    if sorted.len() != needle.len() || needle.is_empty() {
+        return bytes;
+    }
+    if let Some(at) = bytes[8..header_end].windows(needle.len()).position(|w| w == needle) {
+        bytes[8 + at..8 + at + needle.len()].copy_from_slice(sorted.as_bytes());
+    }
+    bytes
+}
+
 impl Regressor {
     /// Writes a checkpoint atomically (temporary file + rename): weights, BatchNorm running
     /// statistics and the configuration. Loading it starts a fresh optimiser.
@@ -103,8 +127,13 @@ impl Regressor {
             ("adam_step".to_string(), self.adam_step().to_string()),
             ("optimizer".to_string(), optimizer.to_string()),
         ]);
+        // safetensors writes the metadata in its HashMap's (random) order; the same order's
+        // text is rewritten sorted below, so identical networks give identical files.
+        let unsorted = serde_json::to_string(&meta)
+            .map_err(|e| ck_err(path, format!("metadata to JSON: {e}")))?;
         let bytes = safetensors::serialize(views, Some(meta))
             .map_err(|e| ck_err(path, format!("serialize: {e}")))?;
+        let bytes = sort_metadata(bytes, &unsorted);
         let file_name = path.file_name().ok_or_else(|| ck_err(path, "path has no file name"))?;
         let mut tmp_name = std::ffi::OsString::from(".");
         tmp_name.push(file_name);

@@ -47,6 +47,11 @@ impl Preset {
     }
 }
 
+/// Largest crop side a network accepts, pixels.
+pub const MAX_INPUT_SIZE: usize = 1024;
+/// Most keypoint heat maps a network accepts as input planes.
+pub const MAX_HEATMAPS: usize = 256;
+
 impl std::str::FromStr for Preset {
     type Err = NetError;
     fn from_str(s: &str) -> Result<Self, NetError> {
@@ -206,6 +211,20 @@ impl NetConfig {
         let bad = |field: &'static str, message: String| Err(NetError::Config { field, message });
         if self.input.channels() == 0 {
             return bad("input", "no input channels (rgb = false, heatmaps = 0)".into());
+        }
+        // Bounds before anything is allocated: a checkpoint's metadata (or a pipeline) claiming
+        // a huge input would otherwise allocate layers of that size.
+        if self.input.heatmaps > MAX_HEATMAPS {
+            return bad(
+                "input.heatmaps",
+                format!("{} is more than {MAX_HEATMAPS} heat maps", self.input.heatmaps),
+            );
+        }
+        if self.input.size > MAX_INPUT_SIZE {
+            return bad(
+                "input.size",
+                format!("{} px is more than {MAX_INPUT_SIZE} px", self.input.size),
+            );
         }
         if self.input.size == 0 || !self.input.size.is_multiple_of(32) {
             return bad(

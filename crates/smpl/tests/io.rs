@@ -6,6 +6,7 @@
 #![allow(clippy::unwrap_used)]
 
 use mocap_smpl::{BodyModel, LoadOptions, ModelData, SmplError, SMPL_PARENTS};
+use mocap_types::mutate::{self, FuzzReport};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -510,58 +511,20 @@ fn truncated_and_non_zip_files_are_format_errors() {
     assert_bad(&BodyModel::from_npz(&path).unwrap_err(), "weights", "truncated", &path);
 }
 
-/// A deterministic xorshift generator for the fuzz loops.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
-}
-
-/// Random truncations and bit flips of `original`, loaded through `load`; only checks that
-/// nothing panics and that every outcome is a model or an error.
-fn fuzz(original: &[u8], name: &str, iterations: usize, seed: u64) {
+/// Mutants of `original` (the shared mutator of the workspace's hostile-input tests: bit flips,
+/// truncations, splices, huge claimed sizes), loaded through `BodyModel::load`; nothing may
+/// panic, and most mutants must be detected (a flip inside a float payload legitimately loads).
+fn fuzz(original: &[u8], name: &str, iterations: usize, seed: u64) -> FuzzReport {
     let dir = TempDir::new("fuzz");
     let path = dir.file(name);
-    let mut rng = Rng(seed);
-    let mut errors = 0;
-    for _ in 0..iterations {
-        let mut bytes = original.to_vec();
-        match rng.below(3) {
-            0 => bytes.truncate(rng.below(bytes.len())),
-            1 => {
-                for _ in 0..1 + rng.below(8) {
-                    let i = rng.below(bytes.len());
-                    bytes[i] ^= 1 << rng.below(8);
-                }
-            }
-            _ => {
-                // Flip bits near the start or end, where the headers and directories are.
-                let n = bytes.len();
-                for _ in 0..1 + rng.below(4) {
-                    let i = if rng.below(2) == 0 {
-                        rng.below(512.min(n))
-                    } else {
-                        n - 1 - rng.below(512.min(n))
-                    };
-                    bytes[i] = rng.next() as u8;
-                }
-            }
-        }
-        std::fs::write(&path, &bytes).unwrap();
-        if BodyModel::load(&path).is_err() {
-            errors += 1;
-        }
-    }
-    // Most mutations must be detected (a flip inside a float payload legitimately loads).
-    assert!(errors > 0);
+    let report = mutate::fuzz(name, &[original.to_vec()], iterations, seed, |bytes| {
+        std::fs::write(&path, bytes).unwrap();
+        BodyModel::load(&path).is_ok()
+    });
+    println!("{}", report.line());
+    assert!(report.panics.is_empty(), "{}: {:?}", report.line(), report.panics.first());
+    assert!(report.rejected > 0, "{}", report.line());
+    report
 }
 
 #[test]
@@ -577,7 +540,8 @@ fn fuzz_npz_quick() {
 #[test]
 #[ignore = "long fuzz run; run by hand with --ignored --release"]
 fn fuzz_npz_long() {
-    fuzz(&std::fs::read(data_path("small_model.npz")).unwrap(), "f.npz", 5000, 12345);
+    let n = mutate::cases_from_env(5000);
+    fuzz(&std::fs::read(data_path("small_model.npz")).unwrap(), "f.npz", n, 12345);
 }
 
 // ---------- pickles ----------
@@ -733,7 +697,8 @@ fn fuzz_pkl_quick() {
 #[test]
 #[ignore = "long fuzz run; run by hand with --ignored --release"]
 fn fuzz_pkl_long() {
-    fuzz(&std::fs::read(data_path("small_model.pkl")).unwrap(), "f.pkl", 3000, 4242);
+    let n = mutate::cases_from_env(3000);
+    fuzz(&std::fs::read(data_path("small_model.pkl")).unwrap(), "f.pkl", n, 4242);
     for name in [
         "tiny_p0",
         "tiny_p1",
@@ -746,39 +711,35 @@ fn fuzz_pkl_long() {
         "tiny_chumpy_p1",
         "tiny_chumpy_derived",
     ] {
-        fuzz(&std::fs::read(pickle_path(&format!("{name}.pkl"))).unwrap(), "t.pkl", 1000, 99);
+        fuzz(
+            &std::fs::read(pickle_path(&format!("{name}.pkl"))).unwrap(),
+            &format!("{name}.pkl"),
+            n / 3,
+            99,
+        );
     }
 }
 
-/// Mutates the `.npy` members themselves (headers mostly) and re-zips them, so the mutations
-/// reach the npy and pickle parsers instead of being caught by the zip checksums.
-fn fuzz_members(source: &Path, iterations: usize, seed: u64) {
+/// Mutates the `.npy` members themselves (one member per mutant) and re-zips them, so the
+/// mutations reach the npy and pickle parsers instead of being caught by the zip checksums.
+fn fuzz_members(source: &Path, iterations: usize, seed: u64) -> FuzzReport {
     let dir = TempDir::new("fuzzmem");
     let path = dir.file("m.npz");
     let original = read_members(source);
-    let mut rng = Rng(seed);
-    let mut errors = 0;
-    for _ in 0..iterations {
+    let mut pick = mutate::Mutator::new(seed ^ 0x55);
+    let mut m = mutate::Mutator::new(seed);
+    let mut report = FuzzReport { target: "npz members".into(), ..FuzzReport::default() };
+    for i in 0..iterations {
         let mut members = original.clone();
-        let m = rng.below(members.len());
-        let bytes = &mut members[m].1;
-        match rng.below(3) {
-            0 => bytes.truncate(rng.below(bytes.len() + 1)),
-            _ => {
-                for _ in 0..1 + rng.below(4) {
-                    // Mostly the header (first 128 bytes); sometimes anywhere.
-                    let span = if rng.below(4) == 0 { bytes.len() } else { 128.min(bytes.len()) };
-                    let i = rng.below(span);
-                    bytes[i] = rng.next() as u8;
-                }
-            }
-        }
+        let k = pick.below(members.len());
+        members[k].1 = m.mutate(&members[k].1);
         write_npz(&path, &members, false);
-        if BodyModel::from_npz(&path).is_err() {
-            errors += 1;
-        }
+        report.record(i, mutate::attempt(|| BodyModel::from_npz(&path).is_ok()));
     }
-    assert!(errors > 0);
+    println!("{}", report.line());
+    assert!(report.panics.is_empty(), "{}: {:?}", report.line(), report.panics.first());
+    assert!(report.rejected > 0, "{}", report.line());
+    report
 }
 
 #[test]
@@ -790,8 +751,9 @@ fn fuzz_npz_members_quick() {
 #[test]
 #[ignore = "long fuzz run; run by hand with --ignored --release"]
 fn fuzz_npz_members_long() {
-    fuzz_members(&pickle_path("tiny.npz"), 5000, 1);
-    fuzz_members(&pickle_path("tiny_sparse_jreg.npz"), 5000, 2);
+    let n = mutate::cases_from_env(5000);
+    fuzz_members(&pickle_path("tiny.npz"), n, 1);
+    fuzz_members(&pickle_path("tiny_sparse_jreg.npz"), n, 2);
 }
 
 #[test]
