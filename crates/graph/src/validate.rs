@@ -565,7 +565,14 @@ impl Pipeline {
                             node.kind.name(),
                             path.display()
                         ),
-                        Some("paths are relative to the folder graph-run runs in".into()),
+                        Some(match field {
+                            "motion" => {
+                                "paths are relative to the folder graph-run runs in; \
+                                         scripts/fetch_motion.sh fetches the clips into data/motion"
+                                    .into()
+                            }
+                            _ => "paths are relative to the folder graph-run runs in".into(),
+                        }),
                     ));
                 }
             }
