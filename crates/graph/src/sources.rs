@@ -266,7 +266,7 @@ pub fn from_surreal(
 ) -> Result<SequenceSamples, GraphError> {
     let clip = mocap_data::surreal::SurrealClip::open(info)?;
     let n = max.map_or(clip.num_frames(), |m| m.min(clip.num_frames()));
-    let mut disk = Vec::with_capacity(n);
+    let mut disk: Vec<DiskFrame> = Vec::with_capacity(n);
     for t in 0..n {
         let f = clip.frame(t)?;
         let rgb = f.rgb.ok_or_else(|| {
@@ -276,6 +276,20 @@ pub fn from_surreal(
                 clip.name
             ))
         })?;
+        // One size per clip (the frame's own evidence is checked against it by `frame`).
+        if let Some((a, ..)) = disk.first() {
+            let b = &rgb;
+            if a.dimensions() != b.dimensions() {
+                return Err(GraphError::Invalid(format!(
+                    "{}: frame {t} is {}x{}, but frame 0 is {}x{}; all frames of a clip must have one size",
+                    info.display(),
+                    b.width(),
+                    b.height(),
+                    a.width(),
+                    a.height()
+                )));
+            }
+        }
         let flow = if t + 1 < n { f.flow } else { None };
         disk.push((rgb, f.keypoints, f.mask, flow));
     }

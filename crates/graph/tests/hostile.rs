@@ -419,3 +419,26 @@ fn an_error_chain_does_not_repeat_a_quoted_cause() {
     assert!(all.contains("/no/such/frame.png"), "{all}");
     assert_eq!(all.matches("No such file or directory").count(), 1, "{all}");
 }
+
+/// Probe 3: SURREAL frames of different sizes within one clip (no segmentation or flow to
+/// compare with) are an error naming the clip.
+#[test]
+fn surreal_frames_of_different_sizes_are_an_error() {
+    let src = repo().join("crates/data/tests/data/surreal");
+    let dir = temp("surreal-sizes");
+    std::fs::copy(src.join("run0_c0001_info.mat"), dir.join("run0_c0001_info.mat")).unwrap();
+    std::fs::create_dir_all(dir.join("run0_c0001")).unwrap();
+    for t in 0..3 {
+        let f = format!("{t:06}.png");
+        std::fs::copy(src.join("run0_c0001").join(&f), dir.join("run0_c0001").join(&f)).unwrap();
+    }
+    image::RgbImage::new(160, 120).save(dir.join("run0_c0001/000002.png")).unwrap();
+    let info = dir.join("run0_c0001_info.mat");
+    let model = mocap_smpl::BodyModel::builtin();
+    let e = mocap_graph::sources::from_surreal(&info, 0, None, 64, &model, 5.0).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("run0_c0001_info.mat: frame 2 is 160x120, but frame 0 is 320x240"),
+        "{msg}"
+    );
+}
