@@ -52,6 +52,7 @@ pub mod layout;
 pub mod metrics;
 pub mod nodes;
 pub mod ports;
+pub mod protocol;
 pub mod registry;
 pub mod run;
 pub mod sample;

@@ -33,6 +33,14 @@ pub struct FrameErrors {
     pub recon_mm: f64,
     /// Joint error after a similarity Procrustes alignment.
     pub pa_mpjpe_mm: f64,
+    /// Angle of the rotation of that alignment, degrees: the error of the global orientation
+    /// (about 180 for a body facing the wrong way), for failure analyses.
+    pub rotation_deg: f64,
+    /// Fraction of the bones whose depth direction (towards or away from the camera) is the
+    /// opposite of the truth's, among the bones whose true depth extent exceeds 3 cm: the
+    /// limb-direction ambiguity of 2D evidence (NaN without such bones or with other than the
+    /// 24 SMPL joints).
+    pub depth_flips: f64,
 }
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -73,6 +81,10 @@ pub fn frame_errors(
     let per_joint = mean_dist(&pj, &tj, root_shift);
     let recon = mean_dist(&pj, &tj, sub(centroid(&tj), centroid(&pj)));
     let pa = procrustes_error(&pj, &tj);
+    let rotation = rotation_angle(&best_rotation(
+        &pj.iter().map(|x| sub(*x, centroid(&pj))).collect::<Vec<_>>(),
+        &tj.iter().map(|x| sub(*x, centroid(&tj))).collect::<Vec<_>>(),
+    ));
     let surface = match (pred_vertices, true_vertices) {
         (Some(p), Some(t)) if p.len() == t.len() && !p.is_empty() => {
             let pv: Vec<[f64; 3]> = p.iter().map(to64).collect();
@@ -86,7 +98,42 @@ pub fn frame_errors(
         per_joint_mm: 1e3 * per_joint,
         recon_mm: 1e3 * recon,
         pa_mpjpe_mm: 1e3 * pa,
+        rotation_deg: rotation.to_degrees(),
+        depth_flips: depth_flips(&pj, &tj),
     }
+}
+
+/// True depth extent (metres) a bone needs to count in [`FrameErrors::depth_flips`].
+const FLIP_MIN_DEPTH: f64 = 0.03;
+
+/// [`FrameErrors::depth_flips`] of camera-frame joints.
+fn depth_flips(pred: &[[f64; 3]], truth: &[[f64; 3]]) -> f64 {
+    let parents = mocap_types::SMPL_PARENTS;
+    if pred.len() != parents.len() || truth.len() != parents.len() {
+        return f64::NAN;
+    }
+    let (mut counted, mut flipped) = (0usize, 0usize);
+    for (j, &p) in parents.iter().enumerate() {
+        let Ok(p) = usize::try_from(p) else { continue };
+        let dt = truth[j][2] - truth[p][2];
+        if dt.abs() < FLIP_MIN_DEPTH {
+            continue;
+        }
+        counted += 1;
+        if (pred[j][2] - pred[p][2]) * dt < 0.0 {
+            flipped += 1;
+        }
+    }
+    if counted == 0 {
+        f64::NAN
+    } else {
+        flipped as f64 / counted as f64
+    }
+}
+
+/// The angle of a rotation matrix, radians in [0, pi].
+pub fn rotation_angle(r: &[[f64; 3]; 3]) -> f64 {
+    ((r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0).clamp(-1.0, 1.0).acos()
 }
 
 /// Mean distance after the similarity transform that best maps `pred` onto `truth`.
@@ -257,6 +304,13 @@ mod tests {
             })
             .collect();
         assert!(procrustes_error(&p, &t) < 1e-9, "{}", procrustes_error(&p, &t));
+        // The alignment's rotation is the one applied (0.7 rad about z), and frame_errors
+        // reports its angle.
+        let c = |v: &[[f64; 3]]| v.iter().map(|x| sub(*x, centroid(v))).collect::<Vec<_>>();
+        assert!((rotation_angle(&best_rotation(&c(&p), &c(&t))) - 0.7).abs() < 1e-9);
+        let f32s = |v: &[[f64; 3]]| v.iter().map(|x| x.map(|a| a as f32)).collect::<Vec<_>>();
+        let e = frame_errors(&f32s(&p), &f32s(&t), None, None);
+        assert!((e.rotation_deg - 0.7f64.to_degrees()).abs() < 1e-2, "{e:?}");
         // Not invariant to a non-similarity change: a shear leaves an error.
         let sheared: Vec<[f64; 3]> = t.iter().map(|x| [x[0] + 0.5 * x[1], x[1], x[2]]).collect();
         assert!(procrustes_error(&p, &sheared) > 1e-3);
@@ -279,5 +333,26 @@ mod tests {
         assert!(e.surface_mm.is_nan());
         // The centroid alignment spreads it: 1 mm shift for all, joint 5 keeps 23 mm.
         assert!((e.recon_mm - 46.0 / 24.0).abs() < 1e-3, "{e:?}");
+    }
+
+    #[test]
+    fn depth_flips_count_bones_pointing_the_other_way_in_depth() {
+        // Every joint 5 cm deeper than its parent: all 23 bones count.
+        let parents = mocap_types::SMPL_PARENTS;
+        let mut truth = vec![[0.0f32; 3]; 24];
+        for j in 1..24 {
+            let p = parents[j] as usize;
+            truth[j] = [truth[p][0] + 0.01, truth[p][1] + 0.1, truth[p][2] + 0.05];
+        }
+        assert_eq!(frame_errors(&truth, &truth, None, None).depth_flips, 0.0);
+        // Mirror the left elbow's bone (joint 18, parent 16) in depth: one flip in 23.
+        let mut pred = truth.clone();
+        let d = truth[18][2] - truth[16][2];
+        for j in [18, 20, 22] {
+            pred[j][2] -= 2.0 * d;
+        }
+        let e = frame_errors(&pred, &truth, None, None);
+        assert!((e.depth_flips - 1.0 / 23.0).abs() < 1e-12, "{e:?}");
+        assert!(frame_errors(&pred[..10], &truth[..10], None, None).depth_flips.is_nan());
     }
 }

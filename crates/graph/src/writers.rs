@@ -359,3 +359,98 @@ pub fn plot(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> Result
         .map_err(|source| GraphError::Image { path: path.to_path_buf(), source })?;
     write_atomic(path, &png)
 }
+
+/// A curve with a band: `(iteration, mean, lo, hi)` points.
+#[derive(Debug, Clone)]
+pub struct BandCurve {
+    /// Legend label.
+    pub label: String,
+    /// `(iteration, mean, lo, hi)`.
+    pub points: Vec<(f64, f64, f64, f64)>,
+    /// A reference line instead of a measured curve (drawn dashed, no band).
+    pub reference: bool,
+}
+
+/// A line plot (PNG) of mean curves with shaded interval bands.
+pub fn plot_bands(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    curves: &[BandCurve],
+) -> Result<(), GraphError> {
+    let fail = |e: &dyn std::fmt::Display| GraphError::Plot {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    use plotters::prelude::*;
+    let ok = |p: &&(f64, f64, f64, f64)| p.0.is_finite() && p.2.is_finite() && p.3.is_finite();
+    let finite: Vec<(f64, f64, f64, f64)> =
+        curves.iter().flat_map(|c| c.points.iter().filter(ok).copied()).collect();
+    if finite.is_empty() {
+        return Ok(());
+    }
+    let (xmin, xmax) =
+        finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (ymin, ymax) =
+        finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.2), b.max(p.3)));
+    let pad = ((ymax - ymin) * 0.08).max(1e-6);
+    let xmax = if xmax > xmin { xmax } else { xmin + 1.0 };
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| GraphError::io("creating", dir, e))?;
+    }
+    let (w, h) = (900u32, 560u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| fail(&e))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(xmin..xmax, (ymin - pad)..(ymax + pad))
+            .map_err(|e| fail(&e))?;
+        chart.configure_mesh().x_desc("iteration").y_desc(y_label).draw().map_err(|e| fail(&e))?;
+        for (i, c) in curves.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            let pts: Vec<(f64, f64, f64, f64)> = c.points.iter().filter(ok).copied().collect();
+            if !c.reference && pts.len() > 1 {
+                let mut poly: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.3)).collect();
+                poly.extend(pts.iter().rev().map(|p| (p.0, p.2)));
+                chart
+                    .draw_series(std::iter::once(Polygon::new(poly, color.mix(0.18).filled())))
+                    .map_err(|e| fail(&e))?;
+            }
+            let style = color.stroke_width(if c.reference { 1 } else { 2 });
+            let line: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
+            let legend =
+                move |(x, y): (i32, i32)| PathElement::new(vec![(x, y), (x + 20, y)], style);
+            if c.reference {
+                chart
+                    .draw_series(DashedLineSeries::new(line, 8, 6, style))
+                    .map_err(|e| fail(&e))?
+                    .label(c.label.clone())
+                    .legend(legend);
+            } else {
+                chart
+                    .draw_series(LineSeries::new(line, style))
+                    .map_err(|e| fail(&e))?
+                    .label(c.label.clone())
+                    .legend(legend);
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| fail(&e))?;
+        root.present().map_err(|e| fail(&e))?;
+    }
+    let img =
+        RgbImage::from_raw(w, h, buf).ok_or_else(|| fail(&"the plot buffer has the wrong size"))?;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|source| GraphError::Image { path: path.to_path_buf(), source })?;
+    write_atomic(path, &png)
+}

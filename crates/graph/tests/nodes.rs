@@ -524,7 +524,13 @@ fn keypoint_loss_is_zero_on_the_keypoints_and_its_gradient_is_exact() {
 #[test]
 fn segmentation_loss_gradient_is_exact_away_from_ties() {
     let out = temp_dir("seg");
-    let s = SegmentationLossSettings { weight: 3.0, alpha: 0.5, scale: 1.0, visible_only: false };
+    let s = SegmentationLossSettings {
+        weight: 3.0,
+        alpha: 0.5,
+        scale: 1.0,
+        visible_only: false,
+        truncate: None,
+    };
     let mut n = node::<SegmentationLoss>(&s, &out);
     let d = data();
     let geo = geometry(&truth());
@@ -570,7 +576,7 @@ fn motion_loss_vanishes_on_the_flow_and_its_gradient_is_exact() {
     }
     let visible = Value::Visible { per, data: vec![true; 3 * per] };
     let on_flow = Value::Points2 { per, data: moved.clone() };
-    let s = MotionLossSettings { weight: 10.0, flow_gradient: false };
+    let s = MotionLossSettings { weight: 10.0, flow_gradient: false, penalty: Default::default() };
     let mut n = node::<MotionLoss>(&s, &out);
     let mut run = Run::new(Mode::Evaluate, &out);
     let zero = loss_of(
@@ -731,4 +737,249 @@ fn writers_write_every_nth_evaluated_frame_and_nothing_while_optimising() {
     );
     let obj = std::fs::read_to_string(out.join(format!("meshes/{seq}_000000.obj"))).unwrap();
     assert_eq!(obj.lines().filter(|l| l.starts_with("v ")).count(), model().num_vertices());
+}
+
+// ---------------------------------------------------------------------------------------------
+// Remedies against drift and robust forms of the paper's losses (the protocol's candidates)
+
+/// Central finite differences of a loss node's output over `params` against its backward
+/// pass, at `probes` (frame, which: 0 pose[k] / 1 angles[k] / 2 trans[k] / 3 focal, k).
+fn check_params_gradient(
+    n: &mut dyn Node,
+    others: &[(&'static str, &Value)],
+    p: &[Params],
+    probes: &[(usize, usize, usize)],
+) {
+    let out = temp_dir("fdp");
+    let mut run = Run::new(Mode::Adapt, &out);
+    let v = Value::Params(p.to_vec());
+    let mut inputs = vec![("params", &v)];
+    inputs.extend_from_slice(others);
+    run.forward(n, &inputs).unwrap();
+    let g = run.backward(n, &inputs, Grads::new());
+    let Some(Grad::Params(g)) = g.get("params") else { panic!("no gradient on params") };
+    let g = g.clone();
+    let mut f = |q: &[Params]| {
+        let v = Value::Params(q.to_vec());
+        let mut inputs = vec![("params", &v)];
+        inputs.extend_from_slice(others);
+        loss_of(&run.forward(n, &inputs).unwrap())
+    };
+    let bump = |p: &mut Params, w: usize, k: usize, h: f32| match w {
+        0 => p.pose[k] += h,
+        1 => p.angles[k] += h,
+        2 => p.trans[k] += h,
+        _ => p.focal += h,
+    };
+    for &(i, w, k) in probes {
+        let h = if w == 3 { 0.05 } else { 1e-3 };
+        let (mut a, mut b) = (p.to_vec(), p.to_vec());
+        bump(&mut a[i], w, k, h);
+        bump(&mut b[i], w, k, -h);
+        let fd = (f(&a) - f(&b)) / (2.0 * f64::from(h));
+        let an = f64::from(match w {
+            0 => g[i].pose[k],
+            1 => g[i].angles[k],
+            2 => g[i].trans[k],
+            _ => g[i].focal,
+        });
+        assert!(
+            (an - fd).abs() < 2e-3 * fd.abs().max(1e-2),
+            "frame {i} group {w}[{k}]: {an} vs {fd}"
+        );
+    }
+}
+
+#[test]
+fn the_teacher_predicts_as_the_pretrained_network_and_never_changes() {
+    let out = temp_dir("teacher");
+    let s = RegressorSettings { preset: NetPreset::Tiny, checkpoint: None };
+    let mut student = node::<Regressor>(&s, &out);
+    let ck = out.join("checkpoints/initial.safetensors");
+    let t = drift::TeacherSettings { preset: NetPreset::Tiny, checkpoint: ck };
+    let mut teacher = node::<drift::Teacher>(&t, &out);
+    let d = data();
+    let inputs = [("image", &d["crop"]), ("heatmaps", &d["heatmaps"])];
+    let mut eval = Run::new(Mode::Evaluate, &out);
+    let Value::Params(s0) = eval.forward(student.as_mut(), &inputs).unwrap()["params"].clone()
+    else {
+        panic!()
+    };
+    let mut adapt = Run::new(Mode::Adapt, &out);
+    let Value::Params(t0) = adapt.forward(teacher.as_mut(), &inputs).unwrap()["params"].clone()
+    else {
+        panic!()
+    };
+    assert_eq!(s0, t0);
+    // The student moves; the teacher's predictions stay (cached per frame, frozen weights).
+    adapt.adam.lr = 1e-2;
+    adapt.forward(student.as_mut(), &inputs).unwrap();
+    let g: Vec<Params> = (0..3).map(|_| Params { focal: 1.0, ..Params::zeros(0.0) }).collect();
+    adapt.backward(student.as_mut(), &inputs, [("params", Grad::Params(g))].into_iter().collect());
+    let Value::Params(s1) = eval.forward(student.as_mut(), &inputs).unwrap()["params"].clone()
+    else {
+        panic!()
+    };
+    assert_ne!(s1, s0);
+    teacher.begin_sequence(0).unwrap();
+    let Value::Params(t1) = adapt.forward(teacher.as_mut(), &inputs).unwrap()["params"].clone()
+    else {
+        panic!()
+    };
+    assert_eq!(t1, t0);
+    let bad = drift::TeacherSettings { preset: NetPreset::Tiny, checkpoint: out.join("none") };
+    assert!(drift::Teacher::build(&bad, &ctx(&out)).is_err());
+}
+
+#[test]
+fn the_anchor_is_zero_at_its_target_and_its_gradient_is_exact() {
+    let out = temp_dir("anchor");
+    let s = drift::AnchorSettings {
+        weight: 0.7,
+        pose: 1.0,
+        shape: 0.05,
+        angles: 1.0,
+        translation: 0.1,
+        focal: 0.1,
+    };
+    let mut n = node::<drift::ParameterAnchor>(&s, &out);
+    let target = truth();
+    let tv = Value::Params(target.clone());
+    let mut run = Run::new(Mode::Adapt, &out);
+    let at = loss_of(&run.forward(n.as_mut(), &[("params", &tv), ("target", &tv)]).unwrap());
+    assert!(at.abs() < 1e-10, "{at}");
+    let mut p = target.clone();
+    for (i, q) in p.iter_mut().enumerate() {
+        q.pose[4] += 0.1 * (i as f32 + 1.0);
+        q.angles[0] += 0.2;
+        q.trans[1] -= 0.05;
+        q.focal *= 1.1;
+    }
+    check_params_gradient(
+        n.as_mut(),
+        &[("target", &tv)],
+        &p,
+        &[(0, 0, 4), (2, 0, 4), (1, 1, 0), (1, 2, 1), (2, 3, 0)],
+    );
+    // Half the weight, half the loss.
+    let pv = Value::Params(p.clone());
+    let full = loss_of(&run.forward(n.as_mut(), &[("params", &pv), ("target", &tv)]).unwrap());
+    let mut half =
+        node::<drift::ParameterAnchor>(&drift::AnchorSettings { weight: 0.35, ..s }, &out);
+    let h = loss_of(&run.forward(half.as_mut(), &[("params", &pv), ("target", &tv)]).unwrap());
+    assert!((2.0 * h - full).abs() < 1e-9 * full, "{h} {full}");
+    // A target of another length is refused.
+    let short = Value::Params(target[..2].to_vec());
+    assert!(run.forward(n.as_mut(), &[("params", &pv), ("target", &short)]).is_err());
+}
+
+#[test]
+fn temporal_smoothness_penalises_change_between_pairs_with_an_exact_gradient() {
+    let out = temp_dir("smooth");
+    let s = drift::SmoothnessSettings { weight: 2.0, pose: 1.0, angles: 0.5, translation: 0.3 };
+    let mut n = node::<drift::TemporalSmoothness>(&s, &out);
+    let mut run = Run::new(Mode::Adapt, &out);
+    // The same parameters in every frame: no change, no loss.
+    let same = Value::Params(vec![truth()[0].clone(); 3]);
+    assert_eq!(loss_of(&run.forward(n.as_mut(), &[("params", &same)]).unwrap()), 0.0);
+    // Pairs (0, 1), (1, 2): one pose entry changing by 0.1 per frame gives 2 * 0.01 / 2.
+    let mut p = vec![truth()[0].clone(); 3];
+    p[1].pose[7] += 0.1;
+    p[2].pose[7] += 0.2;
+    let v = Value::Params(p.clone());
+    let l = loss_of(&run.forward(n.as_mut(), &[("params", &v)]).unwrap());
+    assert!((l - 2.0 * 0.01).abs() < 1e-6, "{l}");
+    // Angles wrap: pi - 0.05 against -pi + 0.05 is a change of 0.1, not 2 pi - 0.1.
+    let mut q = p.clone();
+    q[0].angles[1] = std::f32::consts::PI - 0.05;
+    q[1].angles[1] = -std::f32::consts::PI + 0.05;
+    q[2].angles[1] = -std::f32::consts::PI + 0.05;
+    let vq = Value::Params(q.clone());
+    let lq = loss_of(&run.forward(n.as_mut(), &[("params", &vq)]).unwrap());
+    assert!((lq - l - 0.5 * 0.01).abs() < 1e-5, "{lq} {l}");
+    for (i, r) in q.iter_mut().enumerate() {
+        r.trans[0] += 0.03 * i as f32 * i as f32;
+        r.pose[10] -= 0.05 * i as f32;
+    }
+    check_params_gradient(
+        n.as_mut(),
+        &[],
+        &q,
+        &[(0, 0, 7), (1, 0, 7), (2, 0, 10), (1, 1, 1), (2, 2, 0)],
+    );
+}
+
+#[test]
+fn robust_forms_truncate_the_chamfer_and_huber_the_motion() {
+    let out = temp_dir("robust");
+    let d = data();
+    let geo = geometry(&truth());
+    let (per, uv) = points2(&geo["vertices2d"]);
+    // Far off the mask: the truncated loss is capped and loses most of its gradient.
+    let far = Value::Points2 { per, data: uv.iter().map(|p| [p[0] + 40.0, p[1]]).collect() };
+    let plain = SegmentationLossSettings {
+        weight: 1.0,
+        alpha: 0.5,
+        scale: 1.0,
+        visible_only: false,
+        truncate: None,
+    };
+    let cut = SegmentationLossSettings { truncate: Some(4.0), ..plain.clone() };
+    let mut a = node::<SegmentationLoss>(&plain, &out);
+    let mut b = node::<SegmentationLoss>(&cut, &out);
+    let mut run = Run::new(Mode::Adapt, &out);
+    let la =
+        loss_of(&run.forward(a.as_mut(), &[("vertices2d", &far), ("mask", &d["mask"])]).unwrap());
+    let lb =
+        loss_of(&run.forward(b.as_mut(), &[("vertices2d", &far), ("mask", &d["mask"])]).unwrap());
+    assert!(lb <= 16.0 + 1e-9 && la > 4.0 * lb, "{la} {lb}");
+    // Near the mask, within the cap, the truncated loss has the plain loss's exact gradient.
+    let near = Value::Points2 { per, data: uv.iter().map(|p| [p[0] + 1.3, p[1] - 0.7]).collect() };
+    check_point_gradient(
+        b.as_mut(),
+        "vertices2d",
+        &[("mask", &d["mask"])],
+        &near,
+        &[(11, 0), (3000, 1)],
+        1e-3,
+        2e-2,
+    );
+    assert!(SegmentationLoss::validate(&SegmentationLossSettings { truncate: Some(0.0), ..plain })
+        .is_err());
+
+    // Huber motion: finite-difference check through the node.
+    let Value::Masks(masks) = &d["mask"] else { panic!() };
+    let (w, h) = (masks[0].as_ref().unwrap().width(), masks[0].as_ref().unwrap().height());
+    let flow =
+        std::sync::Arc::new(mocap_types::FlowField::new(w, h, vec![[1.5, -0.5]; w * h]).unwrap());
+    let flows = Value::Flows(vec![Some(flow.clone()), Some(flow), None]);
+    let visible = Value::Visible { per, data: vec![true; 3 * per] };
+    let moved = Value::Points2 {
+        per,
+        data: uv
+            .iter()
+            .enumerate()
+            .map(|(i, p)| [p[0] + 0.4 * ((i % 9) as f32 - 4.0), p[1] + 0.3])
+            .collect(),
+    };
+    let s = MotionLossSettings {
+        weight: 2.0,
+        flow_gradient: false,
+        penalty: losses::MotionPenalty::Huber(1.0),
+    };
+    let mut m = node::<MotionLoss>(&s, &out);
+    check_point_gradient(
+        m.as_mut(),
+        "vertices2d",
+        &[("flow", &flows), ("visible", &visible)],
+        &moved,
+        &[(5, 0), (per + 9, 1), (per + 400, 0)],
+        1e-3,
+        1e-2,
+    );
+    assert!(MotionLoss::validate(&MotionLossSettings {
+        penalty: losses::MotionPenalty::Huber(-1.0),
+        ..s
+    })
+    .is_err());
 }

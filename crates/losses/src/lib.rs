@@ -55,7 +55,7 @@ mod test_support;
 
 pub use error::LossError;
 pub use keypoint::KeypointLoss;
-pub use motion::{sample_bilinear, FlowSample, MotionLoss, MotionLossValue, UNKNOWN_FLOW};
+pub use motion::{sample_bilinear, FlowSample, MotionLoss, MotionLossValue, Penalty, UNKNOWN_FLOW};
 pub use segmentation::{
     Nearest, SegmentationLoss, SegmentationTarget, SegmentationValue, SegmentationWorkspace,
 };

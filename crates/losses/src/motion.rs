@@ -41,6 +41,44 @@ pub struct MotionLossValue {
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct MotionLoss;
 
+/// The penalty of each residual component of [`MotionLoss::value_and_grad_with`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub enum Penalty {
+    /// `|r|` (the paper's L1): a gradient of constant size, however small the residual.
+    #[default]
+    L1,
+    /// Huber's penalty with threshold `delta` (pixels): `r^2 / (2 delta)` for `|r| <= delta`,
+    /// `|r| - delta / 2` beyond. Equal to L1 (less a constant) for large residuals; its
+    /// gradient `r / delta` shrinks to 0 near a perfect fit instead of keeping its size.
+    Huber(f32),
+}
+
+impl Penalty {
+    /// The penalty of a residual and its derivative.
+    pub fn value_and_slope(self, r: f64) -> (f64, f64) {
+        match self {
+            Penalty::L1 => {
+                let s = if r > 0.0 {
+                    1.0
+                } else if r < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                };
+                (r.abs(), s)
+            }
+            Penalty::Huber(delta) => {
+                let d = f64::from(delta);
+                if r.abs() <= d {
+                    (r * r / (2.0 * d), r / d)
+                } else {
+                    (r.abs() - 0.5 * d, r.signum())
+                }
+            }
+        }
+    }
+}
+
 impl MotionLoss {
     /// The loss; `grad_t` and `grad_t1` receive `dL/dx(t)` and `dL/dx(t+1)` (overwritten).
     ///
@@ -56,6 +94,35 @@ impl MotionLoss {
         grad_t: &mut [[f32; 2]],
         grad_t1: &mut [[f32; 2]],
     ) -> Result<MotionLossValue, LossError> {
+        self.value_and_grad_with(Penalty::L1, x_t, x_t1, selected, flow, grad_t, grad_t1)
+    }
+
+    /// [`MotionLoss::value_and_grad`] with another penalty of each residual component: `L =
+    /// (1 / N) sum_i sum_c rho(r_ic)`, gradients as there with the sign replaced by `rho'(r)`.
+    ///
+    /// # Errors
+    /// As [`MotionLoss::value_and_grad`], and [`LossError::InvalidSetting`] for a Huber
+    /// threshold that is not finite and positive.
+    #[allow(clippy::too_many_arguments)] // the two frames' positions and gradients
+    pub fn value_and_grad_with(
+        &self,
+        penalty: Penalty,
+        x_t: &[[f32; 2]],
+        x_t1: &[[f32; 2]],
+        selected: Option<&[bool]>,
+        flow: &FlowField,
+        grad_t: &mut [[f32; 2]],
+        grad_t1: &mut [[f32; 2]],
+    ) -> Result<MotionLossValue, LossError> {
+        if let Penalty::Huber(d) = penalty {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(LossError::InvalidSetting {
+                    setting: "huber delta",
+                    value: d.to_string(),
+                    expected: "a finite threshold > 0 (pixels)",
+                });
+            }
+        }
         let n = x_t.len();
         check_len("positions at t+1", n, x_t1.len())?;
         check_len("gradient at t", n, grad_t.len())?;
@@ -80,14 +147,9 @@ impl MotionLoss {
             let mut sign = [0.0f64; 2];
             for c in 0..2 {
                 let r = f64::from(x_t1[i][c]) - f64::from(x_t[i][c]) - sample.value[c];
-                value += r.abs();
-                sign[c] = if r > 0.0 {
-                    1.0
-                } else if r < 0.0 {
-                    -1.0
-                } else {
-                    0.0
-                };
+                let (v, slope) = penalty.value_and_slope(r);
+                value += v;
+                sign[c] = slope;
             }
             for d in 0..2 {
                 let jts = sign[0] * sample.jacobian[0][d] + sign[1] * sample.jacobian[1][d];
@@ -238,6 +300,80 @@ mod tests {
                 assert_eq!((gt[i], gt1[i]), ([0.0; 2], [0.0; 2]));
             }
         }
+    }
+
+    #[test]
+    fn huber_gradient_matches_finite_differences_and_equals_l1_far_out() {
+        let flow = smooth_flow(40, 30);
+        let mut rng = Rng::new(5);
+        let x_t = random_points(&mut rng, 50, 1.0, 28.0);
+        // Residuals on both sides of the threshold (1.5 px), at least 0.3 px away from it.
+        let x_t1: Vec<[f32; 2]> = x_t
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let f = sample_bilinear(&flow, *p).unwrap().value;
+                let mut r = |k: usize| {
+                    let m = [0.4, -0.9, 2.2, -3.5][(i + k) % 4];
+                    m + rng.uniform(-0.2, 0.2)
+                };
+                [(f64::from(p[0]) + f[0] + r(0)) as f32, (f64::from(p[1]) + f[1] + r(1)) as f32]
+            })
+            .collect();
+        let pen = Penalty::Huber(1.5);
+        let loss = MotionLoss;
+        let (mut gt, mut gt1) = (vec![[0.0; 2]; 50], vec![[0.0; 2]; 50]);
+        let v = loss.value_and_grad_with(pen, &x_t, &x_t1, None, &flow, &mut gt, &mut gt1).unwrap();
+        assert_eq!(v.num_used, 50);
+        let (mut s0, mut s1) = (vec![[0.0; 2]; 50], vec![[0.0; 2]; 50]);
+        let h = 1.0 / 1024.0;
+        // The Huber penalty is C1: its kinks are bilinear cell changes and (in the second
+        // derivative) residuals crossing the threshold; finite differences skip both.
+        let regime = |xt: [f32; 2], xt1: [f32; 2]| {
+            sample_bilinear(&flow, xt).map(|s| {
+                [0, 1].map(|c| (f64::from(xt1[c]) - f64::from(xt[c]) - s.value[c]).abs() <= 1.5)
+            })
+        };
+        let crosses = |a: [f32; 2], b: [f32; 2], i: usize| {
+            [a[0].floor(), a[1].floor()] != [x_t[i][0].floor(), x_t[i][1].floor()]
+                || regime(a, b) != regime(x_t[i], x_t1[i])
+        };
+        let mut f_t = |p: &[[f32; 2]]| {
+            loss.value_and_grad_with(pen, p, &x_t1, None, &flow, &mut s0, &mut s1).unwrap().value
+        };
+        let n_t =
+            check_gradient_skipping(&x_t, &gt, h, &mut f_t, |p, i, _| crosses(p[i], x_t1[i], i));
+        let (mut s2, mut s3) = (vec![[0.0; 2]; 50], vec![[0.0; 2]; 50]);
+        let n_t1 = check_gradient_skipping(
+            &x_t1,
+            &gt1,
+            h,
+            |p| {
+                loss.value_and_grad_with(pen, &x_t, p, None, &flow, &mut s2, &mut s3).unwrap().value
+            },
+            |p, i, _| crosses(x_t[i], p[i], i),
+        );
+        assert!(n_t >= 90 && n_t1 >= 95, "{n_t} {n_t1}");
+        // Far from the threshold the gradient equals L1's; the value is L1's less delta / 2
+        // per component.
+        let far: Vec<[f32; 2]> = x_t.iter().map(|p| [p[0] + 20.0, p[1] + 20.0]).collect();
+        let (mut a0, mut a1, mut b0, mut b1) =
+            (vec![[0.0; 2]; 50], vec![[0.0; 2]; 50], vec![[0.0; 2]; 50], vec![[0.0; 2]; 50]);
+        let l1 = loss.value_and_grad(&x_t, &far, None, &flow, &mut a0, &mut a1).unwrap();
+        let hu = loss.value_and_grad_with(pen, &x_t, &far, None, &flow, &mut b0, &mut b1).unwrap();
+        assert!((l1.value - hu.value - 1.5).abs() < 1e-9, "{} {}", l1.value, hu.value);
+        assert_eq!(a1, b1);
+        // A Huber threshold of 0 is refused.
+        let bad = loss.value_and_grad_with(
+            Penalty::Huber(0.0),
+            &x_t,
+            &far,
+            None,
+            &flow,
+            &mut b0,
+            &mut b1,
+        );
+        assert!(matches!(bad, Err(LossError::InvalidSetting { .. })));
     }
 
     #[test]

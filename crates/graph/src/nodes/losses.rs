@@ -148,6 +148,11 @@ pub struct SegmentationLossSettings {
     /// Use only visible vertices for the over-coverage term.
     #[serde(default)]
     pub visible_only: bool,
+    /// Truncated (robust) Chamfer: cap every squared distance at `truncate^2` (pixels of the
+    /// full image), so that parts of a noisy mask far from the body, and vertices far from
+    /// it, stop pulling (`mocap_losses::SegmentationLoss::value_and_grad_truncated`).
+    #[serde(default)]
+    pub truncate: Option<f32>,
 }
 
 /// Projected vertices.
@@ -165,7 +170,7 @@ impl NodeDef for SegmentationLoss {
     type Settings = SegmentationLossSettings;
     const NAME: &'static str = "SegmentationLoss";
     const DOC: &'static str = "Two-way Chamfer distance of projected vertices and the mask.";
-    const SETTINGS: &'static str = "`weight`, `alpha` (over vs under coverage), `scale` (0.5 = half resolution), `visible_only` (both Chamfer terms over the visible vertices only)";
+    const SETTINGS: &'static str = "`weight`, `alpha` (over vs under coverage), `scale` (0.5 = half resolution), `visible_only` (both Chamfer terms over the visible vertices only), `truncate: Some(px)` (robust Chamfer: squared distances capped at px^2)";
     const ROLE: Role = Role::Loss;
     const INPUTS: &'static [Port] = &[VERTICES2D, MASK, VISIBLE_OPT];
     const OUTPUTS: &'static [Port] = &[LOSS];
@@ -183,6 +188,14 @@ impl NodeDef for SegmentationLoss {
                 "scale",
                 format!("must be in (0, 1], got {}", s.scale),
             ));
+        }
+        if let Some(t) = s.truncate {
+            if !(t.is_finite() && t > 0.0) {
+                return Err(SettingsProblem::new(
+                    "truncate",
+                    format!("must be a finite distance > 0 in pixels, got {t}"),
+                ));
+            }
         }
         Ok(())
     }
@@ -243,8 +256,23 @@ impl Node for SegmentationLossNode {
             };
             let r = i * per..(i + 1) * per;
             let sel = vis.map(|(pv, v)| &v[i * pv..(i + 1) * pv]);
-            let v =
-                loss.value_and_grad(target, &pts[r.clone()], sel, &mut self.grad[r], &mut self.ws)?;
+            let v = match self.s.truncate {
+                Some(t) => loss.value_and_grad_truncated(
+                    target,
+                    &pts[r.clone()],
+                    sel,
+                    t,
+                    &mut self.grad[r],
+                    &mut self.ws,
+                )?,
+                None => loss.value_and_grad(
+                    target,
+                    &pts[r.clone()],
+                    sel,
+                    &mut self.grad[r],
+                    &mut self.ws,
+                )?,
+            };
             total += v.total;
         }
         if self.targets.len() > 4096 {
@@ -281,6 +309,29 @@ pub struct MotionLossSettings {
     /// silhouette, where the person's flow meets the background's.
     #[serde(default = "yes")]
     pub flow_gradient: bool,
+    /// The penalty of each residual component: `L1` (the paper's) or `Huber(delta)`, whose
+    /// gradient shrinks below `delta` pixels instead of keeping its size.
+    #[serde(default)]
+    pub penalty: MotionPenalty,
+}
+
+/// The penalty of [`MotionLoss`]'s residuals (`mocap_losses::Penalty`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Deserialize)]
+pub enum MotionPenalty {
+    /// `|r|`, the paper's L1.
+    #[default]
+    L1,
+    /// Huber with this threshold in pixels.
+    Huber(f32),
+}
+
+impl MotionPenalty {
+    fn objective(self) -> mocap_losses::Penalty {
+        match self {
+            MotionPenalty::L1 => mocap_losses::Penalty::L1,
+            MotionPenalty::Huber(d) => mocap_losses::Penalty::Huber(d),
+        }
+    }
 }
 
 /// Optical flow from each frame to the next.
@@ -302,13 +353,22 @@ impl NodeDef for MotionLoss {
     type Settings = MotionLossSettings;
     const NAME: &'static str = "MotionLoss";
     const DOC: &'static str = "L1 distance of visible vertices' projected motion to the flow.";
-    const SETTINGS: &'static str = "`weight`, `flow_gradient` (default true: back-propagate through the flow sample's position; false: the sampled flow is a constant target); with `mask`, the flow is restricted to the mask's foreground";
+    const SETTINGS: &'static str = "`weight`, `flow_gradient` (default true: back-propagate through the flow sample's position; false: the sampled flow is a constant target), `penalty` (L1, Huber(px)); with `mask`, the flow is restricted to the mask's foreground";
     const ROLE: Role = Role::Loss;
     const INPUTS: &'static [Port] = &[VERTICES2D, FLOW, VISIBLE, MASK_OPT];
     const OUTPUTS: &'static [Port] = &[LOSS];
 
     fn validate(s: &MotionLossSettings) -> Result<(), SettingsProblem> {
-        check_weight("weight", s.weight)
+        check_weight("weight", s.weight)?;
+        if let MotionPenalty::Huber(d) = s.penalty {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(SettingsProblem::new(
+                    "penalty",
+                    format!("the Huber threshold must be finite and > 0 pixels, got {d}"),
+                ));
+            }
+        }
+        Ok(())
     }
 
     fn build(s: &MotionLossSettings, _ctx: &BuildContext<'_>) -> Result<Built, GraphError> {
@@ -320,6 +380,7 @@ impl NodeDef for MotionLoss {
 pub struct MotionLossNode {
     weight: f32,
     flow_gradient: bool,
+    penalty: MotionPenalty,
     grad: Vec<[f32; 2]>,
     masked: HashMap<(usize, usize), Arc<FlowField>>,
 }
@@ -330,6 +391,7 @@ impl MotionLossNode {
         Self {
             weight: s.weight,
             flow_gradient: s.flow_gradient,
+            penalty: s.penalty,
             grad: Vec::new(),
             masked: HashMap::new(),
         }
@@ -405,7 +467,8 @@ impl Node for MotionLossNode {
             let ra = a * per..(a + 1) * per;
             let rb = b * per..(b + 1) * per;
             let sel = vis.map(|(pv, v)| &v[a * pv..(a + 1) * pv]);
-            let v = MotionObjective.value_and_grad(
+            let v = MotionObjective.value_and_grad_with(
+                self.penalty.objective(),
                 &pts[ra.clone()],
                 &pts[rb.clone()],
                 sel,
@@ -532,16 +595,21 @@ impl SupervisionNode {
     }
 }
 
-impl Node for SupervisionNode {
-    fn forward(&mut self, step: &mut Step<'_>, inputs: &Inputs<'_>) -> Result<Outputs, GraphError> {
-        let params = inputs.params(&PARAMS)?;
-        let truth = inputs.truth(&GT)?;
+impl SupervisionNode {
+    /// The batch mean of the loss of `params` against `target(i)` per frame, times `scale`;
+    /// its gradient (also times `scale`) is kept for [`Node::backward`].
+    pub(crate) fn eval<'t>(
+        &mut self,
+        params: &[Params],
+        scale: f64,
+        target: impl Fn(usize) -> Result<&'t Params, GraphError>,
+    ) -> Result<f64, GraphError> {
         let b = params.len().max(1) as f64;
         let mut total = 0.0;
         self.grad.clear();
         let mut g = vec![0.0f32; FLAT];
         for (i, p) in params.iter().enumerate() {
-            let t = truth_params(truth, step.frames, i)?;
+            let t = target(i)?;
             let pf = to_flat(p);
             let mut tf = to_flat(t);
             // Angles compared modulo 2 pi: the target nearest the prediction.
@@ -552,12 +620,26 @@ impl Node for SupervisionNode {
             total += v.total;
             let mut gp = from_flat(&g);
             gp.focal = g[FOCAL] / p.focal.max(1e-3);
-            let s = (1.0 / b) as f32;
+            let s = (scale / b) as f32;
             let mut scaled = Params::zeros(0.0);
             add_params(&mut scaled, &gp, s);
             self.grad.push(scaled);
         }
-        Ok(vec![(LOSS.name, Value::Loss(total / b))])
+        Ok(scale * total / b)
+    }
+
+    /// The gradient of the last [`SupervisionNode::eval`].
+    pub(crate) fn gradient(&self) -> Vec<Params> {
+        self.grad.clone()
+    }
+}
+
+impl Node for SupervisionNode {
+    fn forward(&mut self, step: &mut Step<'_>, inputs: &Inputs<'_>) -> Result<Outputs, GraphError> {
+        let params = inputs.params(&PARAMS)?;
+        let truth = inputs.truth(&GT)?;
+        let v = self.eval(params, 1.0, |i| truth_params(truth, step.frames, i))?;
+        Ok(vec![(LOSS.name, Value::Loss(v))])
     }
 
     fn backward(

@@ -10,6 +10,7 @@
 //! [`NodeDef`]: crate::registry::NodeDef
 
 pub mod animation;
+pub mod drift;
 pub mod geometry;
 pub mod losses;
 pub mod pose_prior;

@@ -138,14 +138,20 @@ impl RegressorNode {
         Ok(Self { net, initial, pending: None })
     }
 
-    /// The network input of a batch: per crop its RGB planes, then its heat maps.
-    fn images(inputs: &Inputs<'_>) -> Result<Vec<f32>, GraphError> {
+    /// The network input of the batch entries `take` selects: per crop its RGB planes, then
+    /// its heat maps.
+    pub(crate) fn images(
+        inputs: &Inputs<'_>,
+        take: impl Fn(usize) -> bool,
+    ) -> Result<Vec<f32>, GraphError> {
         let crops = inputs.crops(&IMAGE)?;
         let maps = inputs.heatmaps(&HEATMAPS)?;
         let mut v = Vec::new();
-        for (c, h) in crops.iter().zip(maps) {
-            v.extend_from_slice(&c.rgb);
-            v.extend_from_slice(h);
+        for (i, (c, h)) in crops.iter().zip(maps).enumerate() {
+            if take(i) {
+                v.extend_from_slice(&c.rgb);
+                v.extend_from_slice(h);
+            }
         }
         Ok(v)
     }
@@ -161,7 +167,7 @@ impl Node for RegressorNode {
     }
 
     fn forward(&mut self, step: &mut Step<'_>, inputs: &Inputs<'_>) -> Result<Outputs, GraphError> {
-        let images = Self::images(inputs)?;
+        let images = Self::images(inputs, |_| true)?;
         let preds = match step.mode {
             Mode::Train | Mode::Adapt => {
                 let bn = if step.mode == Mode::Train { BnMode::BatchStats } else { step.bn };

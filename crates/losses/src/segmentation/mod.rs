@@ -523,6 +523,50 @@ impl SegmentationLoss {
         grad: &mut [[f32; 2]],
         ws: &mut SegmentationWorkspace,
     ) -> Result<SegmentationValue, LossError> {
+        self.search(target, points, selected, grad, ws)?;
+        Ok(self.finish(target, ws, grad, f64::INFINITY))
+    }
+
+    /// The truncated (robust) Chamfer loss: every squared distance, of a point to the mask and
+    /// of a mask pixel to the points, is capped at `truncate^2` (`truncate` in original
+    /// pixels), so a term farther than `truncate` adds a constant and no gradient. A limb
+    /// missing from a noisy mask, or a blotch of false foreground far from the body, then
+    /// stops pulling the body; near the mask the loss and its gradient are
+    /// [`SegmentationLoss::value_and_grad`]'s.
+    ///
+    /// # Errors
+    /// As [`SegmentationLoss::value_and_grad`], and [`LossError::InvalidSetting`] for a
+    /// `truncate` that is not finite and positive.
+    pub fn value_and_grad_truncated(
+        &self,
+        target: &SegmentationTarget,
+        points: &[[f32; 2]],
+        selected: Option<&[bool]>,
+        truncate: f32,
+        grad: &mut [[f32; 2]],
+        ws: &mut SegmentationWorkspace,
+    ) -> Result<SegmentationValue, LossError> {
+        if !(truncate.is_finite() && truncate > 0.0) {
+            return Err(LossError::InvalidSetting {
+                setting: "truncate",
+                value: truncate.to_string(),
+                expected: "a finite distance > 0 (pixels)",
+            });
+        }
+        self.search(target, points, selected, grad, ws)?;
+        let cap = (f64::from(truncate) / f64::from(target.factor)).powi(2);
+        Ok(self.finish(target, ws, grad, cap))
+    }
+
+    /// The nearest-neighbour assignments of both directions (fast exact searches) into `ws`.
+    fn search(
+        &self,
+        target: &SegmentationTarget,
+        points: &[[f32; 2]],
+        selected: Option<&[bool]>,
+        grad: &[[f32; 2]],
+        ws: &mut SegmentationWorkspace,
+    ) -> Result<(), LossError> {
         self.check(points, grad)?;
         ws.prepare(target, points, selected)?;
         let SegmentationWorkspace { points: pts, over, under, grid, .. } = ws;
@@ -555,7 +599,7 @@ impl SegmentationLoss {
                 );
             }
         }
-        Ok(self.finish(target, ws, grad))
+        Ok(())
     }
 
     /// The reference: the same loss with brute-force O(n m) nearest-neighbour searches (every
@@ -594,33 +638,41 @@ impl SegmentationLoss {
                 ws.under.push(best);
             }
         }
-        Ok(self.finish(target, ws, grad))
+        Ok(self.finish(target, ws, grad, f64::INFINITY))
     }
 
-    /// Value and gradient from the assignments in `ws` (empty when a term is inactive).
+    /// Value and gradient from the assignments in `ws` (empty when a term is inactive), every
+    /// squared distance capped at `cap` (grid pixels squared; a capped term has no gradient).
     fn finish(
         &self,
         target: &SegmentationTarget,
         ws: &mut SegmentationWorkspace,
         grad: &mut [[f32; 2]],
+        cap: f64,
     ) -> SegmentationValue {
         let (n, m) = (ws.points.len(), target.foreground.len());
         let (over_norm, under_norm) = match self.reduction {
             Reduction::Sum => (1.0, 1.0),
             Reduction::Mean => (n.max(1) as f64, m.max(1) as f64),
         };
-        let over = ws.over.iter().map(|a| a.d2).sum::<f64>() / over_norm;
-        let under = ws.under.iter().map(|a| a.d2).sum::<f64>() / under_norm;
+        let over = ws.over.iter().map(|a| a.d2.min(cap)).sum::<f64>() / over_norm;
+        let under = ws.under.iter().map(|a| a.d2.min(cap)).sum::<f64>() / under_norm;
         let (wo, wu) = (f64::from(self.over_weight), f64::from(self.under_weight));
         ws.grad.clear();
         ws.grad.resize(n, [0.0; 2]);
         let co = 2.0 * wo / over_norm;
         for ((g, a), p) in ws.grad.iter_mut().zip(&ws.over).zip(&ws.points) {
+            if a.d2 > cap {
+                continue;
+            }
             let s = target.fg_point(a.index);
             *g = [co * (p[0] - s[0]), co * (p[1] - s[1])];
         }
         let cu = 2.0 * wu / under_norm;
         for (a, k) in ws.under.iter().zip(0u32..) {
+            if a.d2 > cap {
+                continue;
+            }
             let s = target.fg_point(k);
             let i = a.index as usize;
             let p = ws.points[i];
@@ -809,6 +861,88 @@ mod tests {
             }
             let _ = rng.next_u64();
         }
+    }
+
+    #[test]
+    fn truncated_gradient_matches_finite_differences_and_caps_far_terms() {
+        let mask = body_mask(40, 40).unwrap();
+        // Points spread over and beyond the body, so some terms are past the cap.
+        let mut rng = Rng::new(17);
+        let pts = random_points(&mut rng, 60, -10.0, 50.0);
+        for factor in [1, 2] {
+            let target = SegmentationTarget::new(&mask, factor).unwrap();
+            let loss = SegmentationLoss {
+                over_weight: 0.6,
+                under_weight: 0.4,
+                reduction: Reduction::Mean,
+            };
+            let tau = 6.0f32;
+            let mut grad = vec![[0.0; 2]; 60];
+            let mut ws = SegmentationWorkspace::new();
+            let v = loss
+                .value_and_grad_truncated(&target, &pts, None, tau, &mut grad, &mut ws)
+                .unwrap();
+            let base = (ws.nearest_foreground().to_vec(), ws.nearest_point().to_vec());
+            let cap = (f64::from(tau) / f64::from(factor)).powi(2);
+            // Some points are beyond the cap (no gradient from their own term), some within.
+            let far = base.0.iter().filter(|n| n.d2 > cap).count();
+            assert!(far > 5 && far < 55, "{far}");
+            let plain = loss
+                .value_and_grad(
+                    &target,
+                    &pts,
+                    None,
+                    &mut vec![[0.0; 2]; 60],
+                    &mut SegmentationWorkspace::new(),
+                )
+                .unwrap();
+            assert!(v.total < plain.total);
+            let mut scratch = vec![[0.0; 2]; 60];
+            let mut ws2 = SegmentationWorkspace::new();
+            let ws3 = std::cell::RefCell::new(SegmentationWorkspace::new());
+            let checked = check_gradient_skipping(
+                &pts,
+                &grad,
+                1.0 / 512.0,
+                |p| {
+                    loss.value_and_grad_truncated(&target, p, None, tau, &mut scratch, &mut ws2)
+                        .unwrap()
+                        .total
+                },
+                // Fixed assignments, and no term crossing the cap.
+                |p, _, _| {
+                    let mut ws3 = ws3.borrow_mut();
+                    let mut g = vec![[0.0; 2]; 60];
+                    loss.value_and_grad_truncated(&target, p, None, tau, &mut g, &mut ws3).unwrap();
+                    let idx = |a: &[Nearest]| a.iter().map(|n| n.index).collect::<Vec<_>>();
+                    let capped = |a: &[Nearest]| a.iter().map(|n| n.d2 > cap).collect::<Vec<_>>();
+                    idx(ws3.nearest_foreground()) != idx(&base.0)
+                        || idx(ws3.nearest_point()) != idx(&base.1)
+                        || capped(ws3.nearest_foreground()) != capped(&base.0)
+                        || capped(ws3.nearest_point()) != capped(&base.1)
+                },
+            );
+            assert!(checked >= 100, "only {checked} of 120 coordinates checked");
+            // A point far beyond the cap whose own term is capped and that is nearest to no
+            // mask pixel within the cap gets no gradient.
+            for (k, n) in base.0.iter().enumerate() {
+                let i = ws.selected()[k] as usize;
+                let pulls = base.1.iter().any(|u| u.index as usize == k && u.d2 <= cap);
+                if n.d2 > cap && !pulls {
+                    assert_eq!(grad[i], [0.0; 2]);
+                }
+            }
+        }
+        let target = SegmentationTarget::new(&mask, 1).unwrap();
+        let bad = SegmentationLoss::default().value_and_grad_truncated(
+            &target,
+            &pts,
+            None,
+            0.0,
+            &mut vec![[0.0; 2]; 60],
+            &mut SegmentationWorkspace::new(),
+        );
+        assert!(matches!(bad, Err(LossError::InvalidSetting { .. })));
     }
 
     #[test]

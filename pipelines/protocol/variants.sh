@@ -1,0 +1,21 @@
+# The candidates scripts/protocol.sh compares on the validation split (sourced by it): one
+# string per candidate, "NAME FILE OVERRIDE...", each override a graph-run `--set PATH=VALUE`
+# (no spaces inside a value). Every candidate runs on validation runs 1..VAL_RUNS, exact and
+# detector-like evidence. `i100p4`: the paper's schedule as published here (100 Adam steps of 4
+# frame pairs); `i200p2`: more, cheaper steps at the same cost (200 steps of 2 pairs).
+VARIANTS=(
+  # Keypoints alone: the two schedules.
+  "kpt_i100p4 selfsup_kpt.ron schedule.iterations=100 schedule.pairs_per_batch=4"
+  "kpt_i200p2 selfsup_kpt.ron schedule.iterations=200 schedule.pairs_per_batch=2"
+  # Segmentation: the paper's weight 20; weight 10 with the truncated (robust) Chamfer at 8 px.
+  "seg_w20_i100p4 selfsup_kpt_seg.ron schedule.iterations=100 schedule.pairs_per_batch=4 seg.weight=20.0"
+  "seg_w10_trunc8_i200p2 selfsup_kpt_seg.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0)"
+  # Motion: the paper's L1 at weight 10 (with seg 20: the method as published); L1 at 0.5 and
+  # Huber (1 px) at weight 2, both with the truncated Chamfer.
+  "all_w20_m10_i100p4 selfsup_all.ron schedule.iterations=100 schedule.pairs_per_batch=4 seg.weight=20.0 motion.weight=10.0"
+  "all_trunc8_m0.5_i200p2 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=0.5"
+  "all_trunc8_huber1_m2_i200p2 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0)"
+  # Beyond the paper: the anchor to the teacher's predictions and temporal smoothness on top.
+  # (Its base is the kpt+seg+motion candidate validation picked: Huber motion at weight 2.)
+  "drift_a0.1_s1_i200p2 drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=0.1 smooth.weight=1.0"
+)
