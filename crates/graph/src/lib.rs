@@ -58,6 +58,7 @@ pub mod metrics;
 pub mod nodes;
 pub mod ports;
 mod profile;
+pub mod protocol;
 pub mod registry;
 pub mod run;
 pub mod sample;

@@ -260,8 +260,9 @@ fn from_bits32(v: &[u32]) -> Vec<f32> {
 struct ErrorsRec {
     sequence: usize,
     frame: usize,
-    /// surface, per-joint, reconstruction, PA-MPJPE.
-    mm: [Exact; 4],
+    /// surface, per-joint, reconstruction, PA-MPJPE (mm), the alignment's rotation (degrees)
+    /// and the share of depth-flipped bones.
+    mm: [Exact; 6],
 }
 
 /// One evaluated frame's parameters and crop.
@@ -366,6 +367,8 @@ impl ShardRecord {
                         Exact(e.per_joint_mm),
                         Exact(e.recon_mm),
                         Exact(e.pa_mpjpe_mm),
+                        Exact(e.rotation_deg),
+                        Exact(e.depth_flips),
                     ],
                 })
                 .collect(),
@@ -667,11 +670,18 @@ fn merge_run_of(dir: &Path, expect: Option<&str>) -> Result<RunSummary, GraphErr
     let evaluated: Vec<(usize, usize, FrameErrors)> = evaluated
         .iter()
         .map(|e| {
-            let [s, j, r, p] = e.mm.map(|x| x.0);
+            let [s, j, r, p, rot, flips] = e.mm.map(|x| x.0);
             (
                 e.sequence,
                 e.frame,
-                FrameErrors { surface_mm: s, per_joint_mm: j, recon_mm: r, pa_mpjpe_mm: p },
+                FrameErrors {
+                    surface_mm: s,
+                    per_joint_mm: j,
+                    recon_mm: r,
+                    pa_mpjpe_mm: p,
+                    rotation_deg: rot,
+                    depth_flips: flips,
+                },
             )
         })
         .collect();
@@ -767,6 +777,9 @@ struct Manifest {
     file: PathBuf,
     /// The suite's title.
     title: Option<String>,
+    /// The suite's note (printed under the report's title).
+    #[serde(default)]
+    note: Option<String>,
     /// Per stage (suite) or grid point (sweep): folder name, pipeline file, whether it is
     /// sharded (Train stages are not), the hash of its resolved pipeline.
     parts: Vec<(String, PathBuf, bool, String)>,
@@ -837,6 +850,7 @@ pub(crate) fn run_suite_shard(
         shard,
         file: s.file.clone(),
         title: s.suite.name.clone(),
+        note: s.suite.note.clone(),
         parts: s
             .suite
             .stages
@@ -903,6 +917,7 @@ pub(crate) fn write_sweep_manifest(
         shard,
         file: file.to_path_buf(),
         title: None,
+        note: None,
         parts: pipelines
             .iter()
             .enumerate()
@@ -971,6 +986,7 @@ pub fn merge(dir: &Path) -> Result<Merged, GraphError> {
             file: m.file.clone(),
             suite: crate::Suite {
                 name: m.title.clone(),
+                note: m.note.clone(),
                 stages: m
                     .parts
                     .iter()
