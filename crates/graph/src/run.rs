@@ -65,11 +65,19 @@ pub struct RunSummary {
     pub seconds: f64,
 }
 
+mod stream;
+
 /// Training progress, for resuming.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct TrainState {
+    /// In-memory form: epochs done.
+    #[serde(default)]
     epochs_done: usize,
+    /// Steps done.
     steps: usize,
+    /// Streamed form: the stream's layout and the generator position.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    stream: Option<stream::StreamPosition>,
 }
 
 fn progress(enabled: bool, total: u64, what: &str) -> ProgressBar {
@@ -131,12 +139,14 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
     let mut graph = Graph::build(p, out, &facts)?;
     let model = model_of(&facts)?;
     tracing::info!(pipeline = %p.name, source = %facts.describe, "running");
-    let stream = graph.take_source()?.start(SourceOptions {
+    let source = graph.take_source()?;
+    let source_opts = SourceOptions {
         seed: p.spec.seed,
         depth: facts.depth,
         crop: facts.crop as u32,
         model: Some(model.clone()),
-    })?;
+    };
+    let start_source = || source.start(source_opts.clone());
     let sinks =
         SinkState { out: out.to_path_buf(), known_focal: facts.known_focal, ..Default::default() };
     let rec = Recorder::new(&graph);
@@ -152,13 +162,46 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         sequences: facts.sequences,
     };
     let schedule_name = match &p.spec.schedule {
-        Schedule::Train { epochs, batch, learning_rate, final_learning_rate } => {
+        Schedule::Train {
+            epochs: Some(epochs), batch, learning_rate, final_learning_rate, ..
+        } => {
             let mut seqs: Vec<SequenceSamples> = Vec::new();
-            for s in stream.iter() {
+            for s in start_source()?.iter() {
                 seqs.push(s?);
             }
             run.train(&seqs, *epochs, *batch, *learning_rate, *final_learning_rate)?;
             "Train"
+        }
+        Schedule::Train {
+            steps: Some(steps),
+            batch,
+            learning_rate,
+            final_learning_rate,
+            shuffle,
+            repeat,
+            checkpoint_every,
+            workers,
+            keep_checkpoints,
+            ..
+        } => {
+            let plan = stream::StreamPlan {
+                steps: *steps,
+                batch: *batch,
+                learning_rate: *learning_rate,
+                final_learning_rate: *final_learning_rate,
+                shuffle: shuffle.unwrap_or(stream::DEFAULT_SHUFFLE),
+                repeat: repeat.unwrap_or(1),
+                checkpoint_every: checkpoint_every.unwrap_or(stream::DEFAULT_CHECKPOINT_EVERY),
+                workers: workers.unwrap_or(stream::DEFAULT_WORKERS),
+                keep_checkpoints: *keep_checkpoints,
+            };
+            run.train_stream(source.as_ref(), &source_opts, &plan)?;
+            "Train"
+        }
+        Schedule::Train { .. } => {
+            return Err(GraphError::Invalid(
+                "a Train schedule takes exactly one of `epochs` and `steps`".into(),
+            ))
         }
         Schedule::Adapt { iterations, learning_rate, pairs_per_batch, batchnorm } => {
             let bn = match batchnorm {
@@ -173,7 +216,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 pairs_per_batch: Some(*pairs_per_batch),
             };
             let pb = progress(opts.progress, (run.sequences * iterations) as u64, "adapt");
-            for seq in stream.iter() {
+            for seq in start_source()?.iter() {
                 run.fit_sequence(&seq?, &fit, &pb)?;
             }
             pb.finish_and_clear();
@@ -188,7 +231,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 pairs_per_batch: None,
             };
             let pb = progress(opts.progress, (run.sequences * iterations) as u64, "optimize");
-            for seq in stream.iter() {
+            for seq in start_source()?.iter() {
                 run.fit_sequence(&seq?, &fit, &pb)?;
             }
             pb.finish_and_clear();
@@ -196,7 +239,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         }
         Schedule::Evaluate => {
             let pb = progress(opts.progress, run.sequences as u64, "evaluate");
-            for seq in stream.iter() {
+            for seq in start_source()?.iter() {
                 run.evaluate_only(&seq?)?;
                 pb.inc(1);
             }
@@ -236,35 +279,17 @@ impl Run<'_> {
         let ck_dir = self.out.join("checkpoints");
         let ck = ck_dir.join(CHECKPOINT);
         let state_path = ck_dir.join("state.json");
-        let mut state = TrainState { epochs_done: 0, steps: 0 };
-        if let (true, Ok(text)) = (ck.exists(), std::fs::read_to_string(&state_path)) {
-            if let Ok(s) = serde_json::from_str::<TrainState>(&text) {
-                let reg = self.graph.regressor()?;
-                // Weights, running statistics and Adam's state: the run continues exactly.
-                match reg.resume(&ck) {
-                    Ok(()) => {}
-                    Err(NetError::NoOptimizerState { .. }) => {
-                        tracing::warn!(
-                            "{} holds weights only (an older checkpoint): resuming with a fresh \
-                             optimiser, so the run differs from an uninterrupted one",
-                            ck.display()
-                        );
-                        reg.load_weights(&ck)
-                            .with_context(|| format!("resuming from {}", ck.display()))?;
-                    }
-                    Err(e) => {
-                        return Err(
-                            GraphError::from(e).context(format!("resuming from {}", ck.display()))
-                        )
-                    }
-                }
-                tracing::info!(
-                    epochs_done = s.epochs_done,
-                    "resuming training from {}",
-                    ck.display()
-                );
-                state = s;
+        let mut state = TrainState { epochs_done: 0, steps: 0, stream: None };
+        if let Some(s) = self.resume_training(&ck, &state_path)? {
+            if s.stream.is_some() {
+                return Err(GraphError::Invalid(format!(
+                    "{} was written by a streamed Train run (`steps`); this run has `epochs` \
+                     (use another output folder)",
+                    state_path.display()
+                )));
             }
+            tracing::info!(epochs_done = s.epochs_done, "resuming training from {}", ck.display());
+            state = s;
         }
         let steps_per_epoch = frames.len().div_ceil(batch);
         let total_steps = epochs * steps_per_epoch;
@@ -325,6 +350,38 @@ impl Run<'_> {
         }
         pb.finish_and_clear();
         Ok(())
+    }
+
+    /// The training state of an earlier run in this folder, with the regressor restored from
+    /// its checkpoint (weights, running statistics, Adam's state); `None` when there is none.
+    fn resume_training(
+        &mut self,
+        ck: &Path,
+        state_path: &Path,
+    ) -> Result<Option<TrainState>, GraphError> {
+        let (true, Ok(text)) = (ck.exists(), std::fs::read_to_string(state_path)) else {
+            return Ok(None);
+        };
+        let Ok(s) = serde_json::from_str::<TrainState>(&text) else {
+            return Ok(None);
+        };
+        let reg = self.graph.regressor()?;
+        // Weights, running statistics and Adam's state: the run continues exactly.
+        match reg.resume(ck) {
+            Ok(()) => {}
+            Err(NetError::NoOptimizerState { .. }) => {
+                tracing::warn!(
+                    "{} holds weights only (an older checkpoint): resuming with a fresh \
+                     optimiser, so the run differs from an uninterrupted one",
+                    ck.display()
+                );
+                reg.load_weights(ck).with_context(|| format!("resuming from {}", ck.display()))?;
+            }
+            Err(e) => {
+                return Err(GraphError::from(e).context(format!("resuming from {}", ck.display())))
+            }
+        }
+        Ok(Some(s))
     }
 
     /// The seed of sequence `index` (every node's per-sequence randomness derives from it).

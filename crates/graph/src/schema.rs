@@ -59,10 +59,27 @@ pub enum BatchNormMode {
 /// What to do with the graph.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub enum Schedule {
-    /// Supervised pretraining of the regressor.
+    /// Supervised pretraining of the regressor, in one of two forms.
+    ///
+    /// - **In memory** (`epochs`): the source's sequences are loaded once and the run makes
+    ///   `epochs` passes over them, a shuffled batch per step; a checkpoint after every epoch.
+    /// - **Streamed** (`steps`): sequences are drawn fresh from the generator while the network
+    ///   trains (`SyntheticSequences` only; its `sequences` setting is not used): `workers`
+    ///   background threads generate sequence 0, 1, 2, ... (each from the pipeline seed and its
+    ///   index) and deliver them in index order over a bounded channel, so generation overlaps
+    ///   the steps and the run does not depend on thread timing. Frames are mixed within windows
+    ///   of `shuffle` consecutive sequences: each window is shuffled (seeded by its index) and
+    ///   consumed `repeat` times in batches of `batch`, so each generated frame is seen `repeat`
+    ///   times and step `s` is a pure function of the seed and `s`. A checkpoint every
+    ///   `checkpoint_every` steps records the weights, Adam's state and the step (hence the
+    ///   generator position); a rerun resumes exactly, regenerating the current window.
     Train {
-        /// Passes over the source.
-        epochs: usize,
+        /// In-memory form: passes over the source. Exactly one of `epochs` and `steps`.
+        #[serde(default)]
+        epochs: Option<usize>,
+        /// Streamed form: optimiser steps (frames seen = `steps x batch`).
+        #[serde(default)]
+        steps: Option<usize>,
         /// Samples per step.
         batch: usize,
         /// Adam learning rate (of the first step when `final_learning_rate` is set).
@@ -72,6 +89,22 @@ pub enum Schedule {
         /// [`cosine_learning_rate`]); when absent, the rate stays constant.
         #[serde(default)]
         final_learning_rate: Option<f32>,
+        /// Streamed form: sequences per shuffle window (default 32).
+        #[serde(default)]
+        shuffle: Option<usize>,
+        /// Streamed form: passes over each window (default 1: every frame is seen once).
+        #[serde(default)]
+        repeat: Option<usize>,
+        /// Streamed form: steps between checkpoints (default 500; one at the end too).
+        #[serde(default)]
+        checkpoint_every: Option<usize>,
+        /// Streamed form: generation threads (default 2; the results do not depend on it).
+        #[serde(default)]
+        workers: Option<usize>,
+        /// Streamed form: also keep each checkpoint's weights as
+        /// `checkpoints/step_NNNNNNN.safetensors` (for error-against-frames curves).
+        #[serde(default)]
+        keep_checkpoints: bool,
     },
     /// Test-time self-supervised adaptation of the regressor, per sequence.
     Adapt {

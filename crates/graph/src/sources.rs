@@ -43,6 +43,20 @@ pub struct SourceOptions {
 pub trait Source {
     /// Starts producing; the stream ends after the last sequence.
     fn start(&self, opts: SourceOptions) -> Result<SequenceStream, GraphError>;
+
+    /// Starts producing fresh sequences `first, first + 1, ...` without end, on `workers`
+    /// threads, delivered in index order (the streamed Train form). Sources that cannot draw
+    /// fresh sequences refuse.
+    fn stream(
+        &self,
+        _opts: SourceOptions,
+        _first: usize,
+        _workers: usize,
+    ) -> Result<SequenceStream, GraphError> {
+        Err(GraphError::Invalid(
+            "this source cannot stream fresh sequences (only SyntheticSequences can)".into(),
+        ))
+    }
 }
 
 /// Builds the source node `kind` and starts it (for tools that want a source's frames alone).
@@ -64,6 +78,29 @@ pub fn start(
     }
 }
 
+/// Builds the source node `kind` and starts its stream of fresh sequences `first, first + 1,
+/// ...` on `workers` threads, in index order ([`Source::stream`]; what the streamed Train form
+/// reads).
+pub fn stream(
+    kind: &crate::schema::NodeKind,
+    opts: SourceOptions,
+    first: usize,
+    workers: usize,
+) -> Result<SequenceStream, GraphError> {
+    let ctx = crate::registry::BuildContext {
+        id: "source",
+        seed: opts.seed,
+        out: Path::new("."),
+        crop: opts.crop as usize,
+    };
+    match kind.build(&ctx)? {
+        crate::registry::Built::Source(s) => s.stream(opts, first, workers),
+        crate::registry::Built::Node(_) => {
+            Err(GraphError::Invalid(format!("`{}` is not a source", kind.name())))
+        }
+    }
+}
+
 /// Runs `produce` on a thread named `source`, sending what it yields into a bounded channel.
 pub fn spawn(
     produce: impl FnOnce(Sender<Result<SequenceSamples, GraphError>>) + Send + 'static,
@@ -72,6 +109,71 @@ pub fn spawn(
     std::thread::Builder::new()
         .name("source".into())
         .spawn(move || produce(tx))
+        .map_err(|e| GraphError::io("starting", "the source thread", e))?;
+    Ok(rx)
+}
+
+/// Produces the sequences `first, first + 1, ...` (`count` of them, or without end when
+/// `None`) on `workers` threads and delivers them **in index order** over a bounded channel.
+///
+/// Worker `w` makes the indices `first + w, first + w + workers, ...` into a channel of its own
+/// holding at most [`AHEAD`] sequences; a merging thread takes from the workers' channels in
+/// turn. So the stream's order (and anything computed from it) does not depend on the number
+/// of workers or their timing, while every worker runs up to [`AHEAD`] sequences ahead of the
+/// consumer. Each worker runs `make` inside a one-thread rayon pool, so its data-parallel
+/// loops do not compete with the consumer's pool. The stream ends after the first error (which
+/// it delivers); dropping the receiver stops every thread.
+pub fn spawn_ordered(
+    first: usize,
+    count: Option<usize>,
+    workers: usize,
+    make: impl Fn(usize) -> Result<SequenceSamples, GraphError> + Send + Sync + 'static,
+) -> Result<SequenceStream, GraphError> {
+    let workers = workers.max(1);
+    let end = count.map_or(usize::MAX, |c| first.saturating_add(c));
+    let make = Arc::new(make);
+    let mut lanes = Vec::with_capacity(workers);
+    for w in 0..workers {
+        let (tx, rx) = bounded::<Result<SequenceSamples, GraphError>>(AHEAD);
+        let make = make.clone();
+        std::thread::Builder::new()
+            .name(format!("source-{w}"))
+            .spawn(move || {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build();
+                let mut i = first.saturating_add(w);
+                while i < end {
+                    let r = match &pool {
+                        Ok(p) => p.install(|| make(i)),
+                        Err(_) => make(i),
+                    };
+                    let failed = r.is_err();
+                    if tx.send(r).is_err() || failed {
+                        return;
+                    }
+                    i = match i.checked_add(workers) {
+                        Some(n) => n,
+                        None => return,
+                    };
+                }
+            })
+            .map_err(|e| GraphError::io("starting", "a source worker thread", e))?;
+        lanes.push(rx);
+    }
+    let (tx, rx) = bounded(AHEAD);
+    std::thread::Builder::new()
+        .name("source".into())
+        .spawn(move || {
+            let mut k = 0usize;
+            // Index first + k comes from lane k % workers; a closed lane means its worker
+            // stopped (the end, or after delivering an error).
+            while let Ok(r) = lanes[k % workers].recv() {
+                let failed = r.is_err();
+                if tx.send(r).is_err() || failed {
+                    return;
+                }
+                k += 1;
+            }
+        })
         .map_err(|e| GraphError::io("starting", "the source thread", e))?;
     Ok(rx)
 }
@@ -363,6 +465,43 @@ fn from_disk(
 mod tests {
     use super::*;
     use crate::nodes::{CameraNode, CameraSettings, Projection};
+
+    /// An empty sequence named after its index, made after a delay that varies with the index
+    /// (so workers finish out of order).
+    fn slow(i: usize) -> Result<SequenceSamples, GraphError> {
+        let ms = (i.wrapping_mul(2654435761) >> 7) % 7;
+        std::thread::sleep(std::time::Duration::from_millis(ms as u64));
+        if i == 13 {
+            return Err(GraphError::Invalid("sequence 13 failed".into()));
+        }
+        Ok(SequenceSamples { name: format!("s{i}"), index: i, frames: Vec::new() })
+    }
+
+    #[test]
+    fn ordered_streams_deliver_by_index_whatever_the_workers() {
+        for workers in [1, 2, 3, 5] {
+            let got: Vec<usize> = spawn_ordered(2, Some(9), workers, slow)
+                .unwrap()
+                .iter()
+                .map(|r| r.unwrap().index)
+                .collect();
+            assert_eq!(got, (2..11).collect::<Vec<_>>(), "{workers} workers");
+        }
+        // Without end: the consumer takes what it wants and drops the stream.
+        let rx = spawn_ordered(0, None, 3, slow).unwrap();
+        let first: Vec<usize> = rx.iter().take(5).map(|r| r.unwrap().index).collect();
+        assert_eq!(first, vec![0, 1, 2, 3, 4]);
+        drop(rx);
+        // An error is delivered in its place and ends the stream.
+        let all: Vec<Result<usize, String>> = spawn_ordered(10, None, 2, slow)
+            .unwrap()
+            .iter()
+            .map(|r| r.map(|s| s.index).map_err(|e| e.to_string()))
+            .collect();
+        assert_eq!(all.len(), 4, "{all:?}");
+        assert_eq!(all[..3], [Ok(10), Ok(11), Ok(12)]);
+        assert!(all[3].as_ref().is_err_and(|e| e.contains("13")), "{all:?}");
+    }
 
     /// The committed vtest.avi excerpt (MediaPipe JSON, masks, a distractor in frame 2, no
     /// flow files): the pedestrian is followed, DIS fills in the flow, crops come from the

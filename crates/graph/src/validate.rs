@@ -277,8 +277,61 @@ impl Checker<'_> {
             Err(self.error(at, message.to_string(), Some(hint.to_string())))
         };
         match &self.spec.schedule {
-            Schedule::Train { epochs, batch, learning_rate, final_learning_rate } => {
-                positive_usize("epochs", *epochs).map_err(|p| self.error(at, p, None))?;
+            Schedule::Train {
+                epochs,
+                steps,
+                batch,
+                learning_rate,
+                final_learning_rate,
+                shuffle,
+                repeat,
+                checkpoint_every,
+                workers,
+                keep_checkpoints,
+            } => {
+                match (epochs, steps) {
+                    (Some(e), None) => {
+                        positive_usize("epochs", *e).map_err(|p| self.error(at, p, None))?;
+                        let streamed = [
+                            ("shuffle", shuffle.is_some()),
+                            ("repeat", repeat.is_some()),
+                            ("checkpoint_every", checkpoint_every.is_some()),
+                            ("workers", workers.is_some()),
+                            ("keep_checkpoints", *keep_checkpoints),
+                        ];
+                        if let Some((f, _)) = streamed.iter().find(|(_, set)| *set) {
+                            return fail(
+                                &format!("`{f}` belongs to the streamed Train form (`steps`), not to `epochs`"),
+                                "use `steps: N` to stream fresh sequences, or drop the setting",
+                            );
+                        }
+                    }
+                    (None, Some(n)) => {
+                        positive_usize("steps", *n).map_err(|p| self.error(at, p, None))?;
+                        for (f, v) in [
+                            ("shuffle", shuffle),
+                            ("repeat", repeat),
+                            ("checkpoint_every", checkpoint_every),
+                            ("workers", workers),
+                        ] {
+                            if let Some(v) = v {
+                                positive_usize(f, *v).map_err(|p| self.error(at, p, None))?;
+                            }
+                        }
+                        if !has(|k| k.name() == "SyntheticSequences") {
+                            return fail(
+                                "the streamed Train form (`steps`) needs a SyntheticSequences source",
+                                "only the generator can draw fresh sequences; use `epochs` for clips from disk",
+                            );
+                        }
+                    }
+                    _ => {
+                        return fail(
+                            "a Train schedule takes exactly one of `epochs` (passes over the source, in memory) and `steps` (streamed from the generator)",
+                            "e.g. Train(epochs: 20, ..) or Train(steps: 20000, ..)",
+                        )
+                    }
+                }
                 positive_usize("batch", *batch).map_err(|p| self.error(at, p, None))?;
                 positive_f32("learning_rate", *learning_rate)
                     .map_err(|p| self.error(at, p, None))?;

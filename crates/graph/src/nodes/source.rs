@@ -180,8 +180,9 @@ impl NodeDef for SyntheticSequences {
 
 struct SyntheticSource(SyntheticSettings);
 
-impl Source for SyntheticSource {
-    fn start(&self, opts: SourceOptions) -> Result<SequenceStream, GraphError> {
+impl SyntheticSource {
+    /// The generator of these settings.
+    fn generator(&self) -> Result<Generator, GraphError> {
         let s = &self.0;
         let preset = match s.preset {
             SyntheticPreset::SurrealTrain => Preset::SurrealTrain,
@@ -195,20 +196,48 @@ impl Source for SyntheticSource {
         cfg.num_frames = s.frames;
         cfg.crop_size = s.crop as u32;
         cfg.motion_source = s.motion.clone();
-        let generator = Generator::new(BodyModel::builtin(), cfg)
-            .context("building the synthetic sequence generator")?;
-        let count = s.sequences;
+        Generator::new(BodyModel::builtin(), cfg)
+            .context("building the synthetic sequence generator")
+    }
+}
+
+/// Sequence `i` of `generator` as samples.
+fn synthetic_samples(
+    generator: &Generator,
+    seed: u64,
+    i: usize,
+    depth: f32,
+) -> Result<crate::sample::SequenceSamples, GraphError> {
+    let _span = tracing::info_span!("source", sequence = i).entered();
+    generator
+        .sequence(seed, i)
+        .with_context(|| format!("generating sequence {i}"))
+        .and_then(|seq| sources::from_synthetic(generator, &seq, i, depth))
+}
+
+impl Source for SyntheticSource {
+    fn start(&self, opts: SourceOptions) -> Result<SequenceStream, GraphError> {
+        let generator = self.generator()?;
+        let count = self.0.sequences;
         sources::spawn(move |tx| {
             for i in 0..count {
-                let _span = tracing::info_span!("source", sequence = i).entered();
-                let r = generator
-                    .sequence(opts.seed, i)
-                    .with_context(|| format!("generating sequence {i}"))
-                    .and_then(|seq| sources::from_synthetic(&generator, &seq, i, opts.depth));
+                let r = synthetic_samples(&generator, opts.seed, i, opts.depth);
                 if tx.send(r).is_err() {
                     return;
                 }
             }
+        })
+    }
+
+    fn stream(
+        &self,
+        opts: SourceOptions,
+        first: usize,
+        workers: usize,
+    ) -> Result<SequenceStream, GraphError> {
+        let generator = self.generator()?;
+        sources::spawn_ordered(first, None, workers, move |i| {
+            synthetic_samples(&generator, opts.seed, i, opts.depth)
         })
     }
 }
