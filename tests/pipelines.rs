@@ -222,7 +222,7 @@ fn a_cosine_learning_rate_decay_changes_training_and_equal_ends_do_not() {
 fn shipped_pipelines_validate_and_a_broken_edge_is_reported_at_its_position() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines");
     let mut files: Vec<PathBuf> = Vec::new();
-    for d in [root.clone(), root.join("demo"), root.join("shift")] {
+    for d in [root.clone(), root.join("demo"), root.join("shift"), root.join("pretrain_stream")] {
         for e in std::fs::read_dir(&d).unwrap() {
             let p = e.unwrap().path();
             if p.extension().is_some_and(|x| x == "ron") {
