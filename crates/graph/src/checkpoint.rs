@@ -26,12 +26,11 @@ use crate::error::{GraphError, ResultExt};
 use crate::faults::kill_point;
 use crate::registry::Role;
 use crate::schema::Schedule;
-use crate::writers::write_atomic;
+use crate::writers::{write_atomic, write_atomic_with_kill_point};
 use crate::Pipeline;
 use mocap_net::Regressor;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 pub use crate::curves::RecordedCurves;
@@ -174,7 +173,8 @@ fn refuse(path: &Path, problem: impl Into<String>) -> GraphError {
 }
 
 /// How to start over, appended to every refusal.
-const START_OVER: &str = "rerun with `--fresh` to train from the beginning (the checkpoint is \
+pub(crate) const START_OVER: &str =
+    "rerun with `--fresh` to train from the beginning (the checkpoint is \
                           replaced), or choose another --out";
 
 impl Checkpoints {
@@ -239,18 +239,8 @@ impl Checkpoints {
         let bytes = net
             .checkpoint_bytes(true, &[(METADATA_KEY, &record)])
             .with_context(|| format!("saving the checkpoint {}", ck.display()))?;
-        std::fs::create_dir_all(&self.dir).map_err(|e| GraphError::io("creating", &self.dir, e))?;
-        let io = |e| mocap_smpl::SmplError::Io { path: ck.clone(), source: e };
-        mocap_smpl::write_atomic_with(&ck, |f| {
-            let (head, tail) = bytes.split_at(bytes.len() / 2);
-            f.write_all(head).map_err(io)?;
-            if crate::faults::armed() {
-                f.flush().map_err(io)?;
-                kill_point("checkpoint-half");
-            }
-            f.write_all(tail).map_err(io)
-        })
-        .with_context(|| format!("saving the checkpoint {}", ck.display()))?;
+        write_atomic_with_kill_point(&ck, &bytes, "checkpoint-half")
+            .with_context(|| format!("saving the checkpoint {}", ck.display()))?;
         kill_point("between-renames");
         let pretty = serde_json::to_string_pretty(state)
             .map_err(|source| GraphError::Json { what: "the training state".into(), source })?;

@@ -142,10 +142,9 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 return Err(GraphError::Checkpoint {
                     path: cks.checkpoint(),
                     problem: format!(
-                        "holds {} epochs of training but the pipeline asks for {epochs}; rerun \
-                         with `--fresh` to train from the beginning (the checkpoint is \
-                         replaced), or choose another --out",
-                        saved.epochs_done
+                        "holds {} epochs of training but the pipeline asks for {epochs}; {}",
+                        saved.epochs_done,
+                        crate::checkpoint::START_OVER
                     ),
                 });
             }

@@ -16,6 +16,15 @@ use std::path::{Path, PathBuf};
 /// in the same folder, synced, then renamed; removed on error), creating the folder first.
 /// The fault hook [`crate::faults::kill_point`]`("write")` fires with half the bytes written.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GraphError> {
+    write_atomic_with_kill_point(path, bytes, "write")
+}
+
+/// [`write_atomic`] with the fault hook named `event`.
+pub(crate) fn write_atomic_with_kill_point(
+    path: &Path,
+    bytes: &[u8],
+    event: &str,
+) -> Result<(), GraphError> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| GraphError::io("creating", dir, e))?;
     }
@@ -25,7 +34,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GraphError> {
         f.write_all(head).map_err(io)?;
         if crate::faults::armed() {
             f.flush().map_err(io)?;
-            crate::faults::kill_point("write");
+            crate::faults::kill_point(event);
         }
         f.write_all(tail).map_err(io)
     })
