@@ -9,10 +9,13 @@
 pub use crate::diagnostics::Diagnostic;
 pub use crate::nodes::predictors::{resolve_checkpoint, CHECKPOINT};
 
+use crate::checkpoint::Checkpoints;
 use crate::curves::Recorder;
 use crate::diagnostics::diagnostics_table;
 use crate::engine::{Graph, RunFacts};
 use crate::error::{GraphError, ResultExt};
+use crate::faults::kill_point;
+use crate::folder::{clean_temporaries, remove_stale_outputs, FolderLock, RUN_SUBDIRS};
 use crate::metrics::{markdown_table, MethodMetrics};
 use crate::nodes::{FrameId, Mode, SinkState, Step};
 use crate::sample::{Sample, SequenceSamples};
@@ -23,7 +26,7 @@ use crate::writers::{plot, write_atomic, write_json};
 use crate::Pipeline;
 use indicatif::{ProgressBar, ProgressStyle};
 use mocap_data::rng::Rng;
-use mocap_net::{AdamConfig, BnMode, NetError};
+use mocap_net::{AdamConfig, BnMode};
 use mocap_smpl::BodyModel;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
@@ -44,6 +47,10 @@ pub struct RunOptions {
     /// (per group), its cosine with the direction to the ground truth and with the other losses'
     /// gradients. Costs one extra backward pass per loss at those iterations.
     pub diagnose: bool,
+    /// Train from the beginning: remove a Train run's checkpoint and its record first instead
+    /// of resuming from them (`graph-run --fresh`; needed after changing a setting that shapes
+    /// training, see [`crate::checkpoint`]).
+    pub fresh: bool,
 }
 
 /// What a run produced.
@@ -65,20 +72,7 @@ pub struct RunSummary {
     pub seconds: f64,
 }
 
-mod stream;
-
-/// Training progress, for resuming.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct TrainState {
-    /// In-memory form: epochs done.
-    #[serde(default)]
-    epochs_done: usize,
-    /// Steps done.
-    steps: usize,
-    /// Streamed form: the stream's layout and the generator position.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    stream: Option<stream::StreamPosition>,
-}
+pub(crate) mod stream;
 
 fn progress(enabled: bool, total: u64, what: &str) -> ProgressBar {
     if !enabled {
@@ -130,9 +124,39 @@ struct Run<'a> {
 }
 
 /// Runs a validated pipeline, writing everything under `out`.
+///
+/// The folder is locked for the run ([`FolderLock`]: a second run into it is refused); the
+/// temporary files of an interrupted run and the previous run's results are removed first
+/// ([`crate::folder`]); a Train schedule resumes from its checkpoint there
+/// ([`crate::checkpoint`]).
 pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSummary, GraphError> {
     let start = std::time::Instant::now();
-    std::fs::create_dir_all(out).map_err(|e| GraphError::io("creating", out, e))?;
+    let _lock = FolderLock::acquire(out)?;
+    clean_temporaries(out, RUN_SUBDIRS);
+    if let Schedule::Train { epochs, steps, .. } = &p.spec.schedule {
+        // A checkpoint that cannot be resumed is refused before anything in the folder changes.
+        let cks = Checkpoints::new(out, p);
+        if opts.fresh {
+            cks.discard()?;
+        }
+        if let Some(saved) = cks.check()? {
+            let (done, asked, what) = match (epochs, steps) {
+                (Some(e), _) => (saved.epochs_done, *e, "epochs"),
+                (None, Some(n)) => (saved.steps, *n, "steps"),
+                (None, None) => (0, 0, "steps"),
+            };
+            if done > asked {
+                return Err(GraphError::Checkpoint {
+                    path: cks.checkpoint(),
+                    problem: format!(
+                        "holds {done} {what} of training but the pipeline asks for {asked}; {}",
+                        crate::checkpoint::START_OVER
+                    ),
+                });
+            }
+        }
+    }
+    remove_stale_outputs(out)?;
     let facts = RunFacts::of(p);
     write_pipeline(p, out, &facts)?;
 
@@ -247,6 +271,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             "Evaluate"
         }
     };
+    kill_point("outputs");
     run.write_outputs(schedule_name, start)
 }
 
@@ -276,26 +301,31 @@ impl Run<'_> {
         if frames.is_empty() {
             return Err(GraphError::Invalid("the source delivered no frames".into()));
         }
-        let ck_dir = self.out.join("checkpoints");
-        let ck = ck_dir.join(CHECKPOINT);
-        let state_path = ck_dir.join("state.json");
-        let mut state = TrainState { epochs_done: 0, steps: 0, stream: None };
-        if let Some(s) = self.resume_training(&ck, &state_path)? {
-            if s.stream.is_some() {
-                return Err(GraphError::Invalid(format!(
-                    "{} was written by a streamed Train run (`steps`); this run has `epochs` \
-                     (use another output folder)",
-                    state_path.display()
-                )));
+        let cks = Checkpoints::new(self.out, self.p);
+        let ck = cks.checkpoint();
+        // Weights, running statistics, Adam's state and the curves so far: the run continues
+        // exactly (or the checkpoint is refused with the reason).
+        let mut state = match cks.resume(self.graph.regressor()?)? {
+            Some(saved) => {
+                self.rec.restore(&saved.curves).ok_or_else(|| GraphError::Checkpoint {
+                    path: ck.clone(),
+                    problem: "its recorded curves are of other loss nodes than this pipeline's"
+                        .into(),
+                })?;
+                saved
             }
-            tracing::info!(epochs_done = s.epochs_done, "resuming training from {}", ck.display());
-            state = s;
-        }
+            None => cks.start(self.rec.snapshot()),
+        };
         let steps_per_epoch = frames.len().div_ceil(batch);
         let total_steps = epochs * steps_per_epoch;
         let pb = progress(self.opts.progress, total_steps as u64, "train");
         pb.set_position((state.epochs_done * steps_per_epoch) as u64);
-        if state.epochs_done >= epochs {
+        if state.epochs_done < epochs {
+            // Final losses recorded before are of an epoch that is no longer the last (a
+            // finished run extended by raising `epochs`).
+            self.rec.clear_final();
+        }
+        if state.epochs_done == epochs {
             tracing::info!("training already complete ({epochs} epochs); reusing {}", ck.display());
         }
         for epoch in state.epochs_done..epochs {
@@ -336,52 +366,19 @@ impl Run<'_> {
                 }
                 self.rec.record(state.steps, &losses, &mut self.sinks);
                 state.steps += 1;
+                kill_point("step");
                 pb.inc(1);
                 let total: f64 = losses.iter().map(|l| l.1).sum();
                 pb.set_message(format!("loss {total:.3}"));
             }
-            // Epoch done: checkpoint atomically, then the state that points at it.
-            self.graph.regressor()?.save_resumable(&ck).context("saving the checkpoint")?;
+            // Epoch done: the checkpoint (with its record) atomically, then `state.json`.
             state.epochs_done = epoch + 1;
-            let text = serde_json::to_string(&state)
-                .map_err(|source| GraphError::Json { what: "the training state".into(), source })?;
-            write_atomic(&state_path, text.as_bytes())?;
+            state.curves = self.rec.snapshot();
+            cks.save(self.graph.regressor()?, &mut state)?;
             tracing::info!(epoch = epoch + 1, "checkpoint {}", ck.display());
         }
         pb.finish_and_clear();
         Ok(())
-    }
-
-    /// The training state of an earlier run in this folder, with the regressor restored from
-    /// its checkpoint (weights, running statistics, Adam's state); `None` when there is none.
-    fn resume_training(
-        &mut self,
-        ck: &Path,
-        state_path: &Path,
-    ) -> Result<Option<TrainState>, GraphError> {
-        let (true, Ok(text)) = (ck.exists(), std::fs::read_to_string(state_path)) else {
-            return Ok(None);
-        };
-        let Ok(s) = serde_json::from_str::<TrainState>(&text) else {
-            return Ok(None);
-        };
-        let reg = self.graph.regressor()?;
-        // Weights, running statistics and Adam's state: the run continues exactly.
-        match reg.resume(ck) {
-            Ok(()) => {}
-            Err(NetError::NoOptimizerState { .. }) => {
-                tracing::warn!(
-                    "{} holds weights only (an older checkpoint): resuming with a fresh \
-                     optimiser, so the run differs from an uninterrupted one",
-                    ck.display()
-                );
-                reg.load_weights(ck).with_context(|| format!("resuming from {}", ck.display()))?;
-            }
-            Err(e) => {
-                return Err(GraphError::from(e).context(format!("resuming from {}", ck.display())))
-            }
-        }
-        Ok(Some(s))
     }
 
     /// The seed of sequence `index` (every node's per-sequence randomness derives from it).

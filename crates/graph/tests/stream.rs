@@ -103,13 +103,14 @@ fn streamed_training_resumes_exactly_mid_window() {
     let a = run(&keep(4), &dir, "train");
     assert_eq!(a.curves[0].points.len(), 4);
     assert_eq!(state(&dir, "train")["stream"]["next_sequence"], 2);
-    // ... and continued to 8 in the same folder: only steps 4..8 run ...
+    // ... and continued to 8 in the same folder (a constant rate: the count is not part of the
+    // training's fingerprint) exactly as an uninterrupted run does: the window is regenerated
+    // and its first batch skipped; Adam's state and the curves so far are in the checkpoint.
     let b = run(&keep(8), &dir, "train");
-    assert_eq!(b.curves[0].points.first().map(|p| p.0), Some(4.0));
-    // ... exactly as an uninterrupted run does (the window is regenerated and its first batch
-    // skipped; Adam's state is in the checkpoint).
+    assert_eq!(state(&dir, "train")["steps"], 8);
     let whole = run(&keep(8), &dir, "whole");
-    assert_eq!(b.curves[0].points, whole.curves[0].points[4..]);
+    assert_eq!(b.curves[0].points.len(), 8);
+    assert_eq!(b.curves[0].points, whole.curves[0].points);
     assert_eq!(final_weights(&dir, "train"), final_weights(&dir, "whole"));
     // Every checkpoint's weights were kept, and the run's middle one matches step 4's.
     let ck = |stage: &str, step: usize| {
@@ -121,20 +122,27 @@ fn streamed_training_resumes_exactly_mid_window() {
     assert_eq!(outputs(&ck("train", 4)), outputs(&ck("whole", 4)));
     assert_ne!(outputs(&ck("whole", 4)), outputs(&ck("whole", 8)));
     // A finished run is reused as it is.
+    // (Its curves come back from the JSON record: serde_json's default float parsing may
+    // move the last bit, so they are compared to 1e-12 relative; the weights exactly.)
     let again = run(&keep(8), &dir, "whole");
-    assert!(again.curves[0].points.is_empty());
+    let (x, y) = (&again.curves[0].points, &whole.curves[0].points);
+    assert_eq!(x.len(), y.len());
+    for (a, b) in x.iter().zip(y) {
+        assert!(a.0 == b.0 && (a.1 - b.1).abs() <= 1e-12 * b.1.abs(), "{a:?} vs {b:?}");
+    }
+    assert_eq!(final_weights(&dir, "whole"), final_weights(&dir, "train"));
     // The stream cannot continue with another layout, nor from an in-memory run's folder.
     let file = dir.join("other.ron");
     let other = pipeline(4, "Train(steps: 9, batch: 2, learning_rate: 1e-3, shuffle: 3)");
     std::fs::write(&file, other).unwrap();
     let p = Pipeline::load(&file).unwrap();
     let e = run_pipeline(&p, &dir.join("whole"), &RunOptions::default()).unwrap_err();
-    assert!(e.to_string().contains("shuffle 2"), "{e}");
+    assert!(e.to_string().contains("shuffle: 2 -> shuffle: 3"), "{e}");
     run(&pipeline(4, "Train(epochs: 1, batch: 2, learning_rate: 1e-3)"), &dir, "epochs");
     std::fs::write(&file, keep(8)).unwrap();
     let p = Pipeline::load(&file).unwrap();
     let e = run_pipeline(&p, &dir.join("epochs"), &RunOptions::default()).unwrap_err();
-    assert!(e.to_string().contains("in-memory"), "{e}");
+    assert!(e.to_string().contains("other settings"), "{e}");
 }
 
 #[test]

@@ -13,18 +13,19 @@
 //! the step; a rerun regenerates the current window from its first sequence, skips the batches
 //! already done and continues exactly.
 
-use super::{ids, progress, Run, TrainState};
+use super::{ids, progress, Run};
+pub(crate) use crate::checkpoint::StreamPosition;
+use crate::checkpoint::{Checkpoints, TrainState};
 use crate::error::{GraphError, ResultExt};
-use crate::nodes::predictors::CHECKPOINT;
 use crate::nodes::{Mode, Step};
 use crate::sample::{Sample, SequenceSamples};
 use crate::schema::cosine_learning_rate;
 use crate::sources::{Source, SourceOptions};
-use crate::writers::{write_atomic, write_json};
+use crate::writers::write_json;
 use crossbeam::channel::TryRecvError;
 use mocap_data::rng::Rng;
 use mocap_net::{AdamConfig, BnMode};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::HashSet;
 use std::time::Instant;
 
@@ -50,25 +51,6 @@ pub(crate) struct StreamPlan {
     pub checkpoint_every: usize,
     pub workers: usize,
     pub keep_checkpoints: bool,
-}
-
-/// The stream's layout and position, saved with each checkpoint (`checkpoints/state.json`).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub(crate) struct StreamPosition {
-    /// Sequences per window.
-    pub shuffle: usize,
-    /// Passes over each window.
-    pub repeat: usize,
-    /// Samples per step.
-    pub batch: usize,
-    /// Frames of every sequence.
-    pub frames_per_sequence: usize,
-    /// Steps per window.
-    pub steps_per_window: usize,
-    /// The generator position: the first sequence of the window the next step draws from.
-    pub next_sequence: usize,
-    /// Frames seen so far (`steps x batch`).
-    pub frames_seen: usize,
 }
 
 /// Throughput of a streamed run, written as `throughput.json`.
@@ -153,38 +135,40 @@ impl Run<'_> {
         opts: &SourceOptions,
         plan: &StreamPlan,
     ) -> Result<(), GraphError> {
-        let ck_dir = self.out.join("checkpoints");
-        let ck = ck_dir.join(CHECKPOINT);
-        let state_path = ck_dir.join("state.json");
-        let mut state = TrainState { epochs_done: 0, steps: 0, stream: None };
-        if let Some(s) = self.resume_training(&ck, &state_path)? {
-            let Some(pos) = &s.stream else {
-                return Err(GraphError::Invalid(format!(
-                    "{} was written by an in-memory Train run (`epochs`); this run streams \
-                     (`steps`; use another output folder)",
-                    state_path.display()
-                )));
-            };
-            if (pos.shuffle, pos.repeat, pos.batch) != (plan.shuffle, plan.repeat, plan.batch) {
-                return Err(GraphError::Invalid(format!(
-                    "{} was written with shuffle {}, repeat {}, batch {}; this run has {}, {}, \
-                     {}: it cannot continue that stream (use another output folder)",
-                    state_path.display(),
-                    pos.shuffle,
-                    pos.repeat,
-                    pos.batch,
-                    plan.shuffle,
-                    plan.repeat,
-                    plan.batch
-                )));
+        let cks = Checkpoints::new(self.out, self.p);
+        let ck = cks.checkpoint();
+        let state_path = cks.state_file();
+        // Weights, running statistics, Adam's state, the curves so far and the stream position:
+        // the run continues exactly (or the checkpoint is refused with the reason; its
+        // fingerprint covers the seed, the nodes and the stream's layout).
+        let mut state: TrainState = match cks.resume(self.graph.regressor()?)? {
+            Some(saved) => {
+                self.rec.restore(&saved.curves).ok_or_else(|| GraphError::Checkpoint {
+                    path: ck.clone(),
+                    problem: "its recorded curves are of other loss nodes than this pipeline's"
+                        .into(),
+                })?;
+                if saved.steps > 0 && saved.stream.is_none() {
+                    return Err(GraphError::Checkpoint {
+                        path: ck.clone(),
+                        problem: "was written by an in-memory Train run (`epochs`); this run \
+                                  streams (`steps`): use another --out"
+                            .into(),
+                    });
+                }
+                tracing::info!(
+                    steps = saved.steps,
+                    next_sequence = saved.stream.as_ref().map_or(0, |p| p.next_sequence),
+                    "resuming streamed training from {}",
+                    ck.display()
+                );
+                saved
             }
-            tracing::info!(
-                steps = s.steps,
-                next_sequence = pos.next_sequence,
-                "resuming streamed training from {}",
-                ck.display()
-            );
-            state = s;
+            None => cks.start(self.rec.snapshot()),
+        };
+        if state.steps < plan.steps {
+            // Final losses recorded before are of steps that are no longer the last.
+            self.rec.clear_final();
         }
         if state.steps >= plan.steps {
             tracing::info!(
@@ -291,7 +275,7 @@ impl Run<'_> {
                         next_sequence: w * plan.shuffle,
                         frames_seen: state.steps * plan.batch,
                     });
-                    self.checkpoint(&state, plan.keep_checkpoints)?;
+                    self.checkpoint(&cks, &mut state, plan.keep_checkpoints)?;
                 }
             }
             window += 1;
@@ -319,21 +303,22 @@ impl Run<'_> {
         write_json(&self.out.join("throughput.json"), &t)
     }
 
-    /// Saves the resumable checkpoint (and a weights-only copy per step when `keep`), then the
-    /// state that points at it.
-    fn checkpoint(&mut self, state: &TrainState, keep: bool) -> Result<(), GraphError> {
-        let ck_dir = self.out.join("checkpoints");
-        let ck = ck_dir.join(CHECKPOINT);
+    /// Saves the checkpoint with its record (and a weights-only copy per step when `keep`).
+    fn checkpoint(
+        &mut self,
+        cks: &Checkpoints,
+        state: &mut TrainState,
+        keep: bool,
+    ) -> Result<(), GraphError> {
+        state.curves = self.rec.snapshot();
         let reg = self.graph.regressor()?;
-        reg.save_resumable(&ck).context("saving the checkpoint")?;
+        cks.save(reg, state)?;
         if keep {
-            let copy = ck_dir.join(format!("step_{:07}.safetensors", state.steps));
+            let copy =
+                cks.checkpoint().with_file_name(format!("step_{:07}.safetensors", state.steps));
             reg.save(&copy).context("saving the step's weights")?;
         }
-        let text = serde_json::to_string(state)
-            .map_err(|source| GraphError::Json { what: "the training state".into(), source })?;
-        write_atomic(&ck_dir.join("state.json"), text.as_bytes())?;
-        tracing::info!(step = state.steps, "checkpoint {}", ck.display());
+        tracing::info!(step = state.steps, "checkpoint {}", cks.checkpoint().display());
         Ok(())
     }
 
