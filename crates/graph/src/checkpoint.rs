@@ -26,12 +26,11 @@ use crate::error::{GraphError, ResultExt};
 use crate::faults::kill_point;
 use crate::registry::Role;
 use crate::schema::Schedule;
-use crate::writers::write_atomic;
+use crate::writers::{write_atomic, write_atomic_with_kill_point};
 use crate::Pipeline;
 use mocap_net::Regressor;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 pub use crate::curves::RecordedCurves;
@@ -102,16 +101,42 @@ impl Fingerprint {
     }
 }
 
-/// The schedule as a setting. Under a constant learning rate the epochs count is left out:
-/// every epoch's steps are the same whatever the count, so a finished run can be extended by
-/// raising `epochs` and ends as a run with the higher count from the start would. Under a
-/// cosine decay the count sets every step's rate, so it is part of the setting.
+/// The schedule as a setting. Under a constant learning rate the epochs (or streamed steps)
+/// count is left out: every step is the same whatever the count, so a finished run can be
+/// extended by raising it and ends as a run with the higher count from the start would. Under a
+/// cosine decay the count sets every step's rate, so it is part of the setting. The streamed
+/// form's `workers`, `checkpoint_every` and `keep_checkpoints` do not change what is trained,
+/// so they are left out too.
 fn schedule_setting(s: &Schedule) -> String {
     match s {
-        Schedule::Train { epochs: _, batch, learning_rate, final_learning_rate: None } => {
+        Schedule::Train {
+            epochs,
+            steps,
+            batch,
+            learning_rate,
+            final_learning_rate,
+            shuffle,
+            repeat,
+            ..
+        } => {
+            let count = |name: &str, v: &Option<usize>| match (v, final_learning_rate) {
+                (Some(n), Some(_)) => format!("{name}: {n}, "),
+                (Some(_), None) => String::new(),
+                (None, _) => String::new(),
+            };
+            let form = if epochs.is_some() {
+                count("epochs", epochs)
+            } else {
+                format!(
+                    "streamed, {}shuffle: {}, repeat: {}, ",
+                    count("steps", steps),
+                    shuffle.unwrap_or(crate::run::stream::DEFAULT_SHUFFLE),
+                    repeat.unwrap_or(1)
+                )
+            };
             format!(
-                "Train {{ batch: {batch:?}, learning_rate: {learning_rate:?}, \
-                 final_learning_rate: None }}"
+                "Train {{ {form}batch: {batch:?}, learning_rate: {learning_rate:?}, \
+                 final_learning_rate: {final_learning_rate:?} }}"
             )
         }
         other => format!("{other:?}"),
@@ -157,6 +182,28 @@ pub struct TrainState {
     pub pipeline: Fingerprint,
     /// The curves and final losses recorded so far.
     pub curves: RecordedCurves,
+    /// Streamed form: the stream's layout and the generator position.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stream: Option<StreamPosition>,
+}
+
+/// Where a streamed Train run is in its stream (part of its [`TrainState`]).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StreamPosition {
+    /// Sequences per shuffle window.
+    pub shuffle: usize,
+    /// Passes over each window.
+    pub repeat: usize,
+    /// Samples per step.
+    pub batch: usize,
+    /// Frames of every sequence.
+    pub frames_per_sequence: usize,
+    /// Steps per window.
+    pub steps_per_window: usize,
+    /// The generator position: the first sequence of the window the next step draws from.
+    pub next_sequence: usize,
+    /// Frames seen so far (`steps x batch`).
+    pub frames_seen: usize,
 }
 
 /// What `state.json` holds, or why it cannot be read (`"missing"` when absent).
@@ -174,7 +221,8 @@ fn refuse(path: &Path, problem: impl Into<String>) -> GraphError {
 }
 
 /// How to start over, appended to every refusal.
-const START_OVER: &str = "rerun with `--fresh` to train from the beginning (the checkpoint is \
+pub(crate) const START_OVER: &str =
+    "rerun with `--fresh` to train from the beginning (the checkpoint is \
                           replaced), or choose another --out";
 
 impl Checkpoints {
@@ -207,6 +255,7 @@ impl Checkpoints {
             adam_step: 0,
             pipeline: self.fingerprint.clone(),
             curves,
+            stream: None,
         }
     }
 
@@ -239,18 +288,8 @@ impl Checkpoints {
         let bytes = net
             .checkpoint_bytes(true, &[(METADATA_KEY, &record)])
             .with_context(|| format!("saving the checkpoint {}", ck.display()))?;
-        std::fs::create_dir_all(&self.dir).map_err(|e| GraphError::io("creating", &self.dir, e))?;
-        let io = |e| mocap_smpl::SmplError::Io { path: ck.clone(), source: e };
-        mocap_smpl::write_atomic_with(&ck, |f| {
-            let (head, tail) = bytes.split_at(bytes.len() / 2);
-            f.write_all(head).map_err(io)?;
-            if crate::faults::armed() {
-                f.flush().map_err(io)?;
-                kill_point("checkpoint-half");
-            }
-            f.write_all(tail).map_err(io)
-        })
-        .with_context(|| format!("saving the checkpoint {}", ck.display()))?;
+        write_atomic_with_kill_point(&ck, &bytes, "checkpoint-half")
+            .with_context(|| format!("saving the checkpoint {}", ck.display()))?;
         kill_point("between-renames");
         let pretty = serde_json::to_string_pretty(state)
             .map_err(|source| GraphError::Json { what: "the training state".into(), source })?;

@@ -79,6 +79,8 @@ pub struct RunSummary {
     pub seconds: f64,
 }
 
+pub(crate) mod stream;
+
 fn progress(enabled: bool, total: u64, what: &str) -> ProgressBar {
     if !enabled {
         return ProgressBar::hidden();
@@ -158,21 +160,24 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         }
     }
     clean_temporaries(out, RUN_SUBDIRS);
-    if let Schedule::Train { epochs, .. } = &p.spec.schedule {
+    if let Schedule::Train { epochs, steps, .. } = &p.spec.schedule {
         // A checkpoint that cannot be resumed is refused before anything in the folder changes.
         let cks = Checkpoints::new(out, p);
         if opts.fresh {
             cks.discard()?;
         }
         if let Some(saved) = cks.check()? {
-            if saved.epochs_done > *epochs {
+            let (done, asked, what) = match (epochs, steps) {
+                (Some(e), _) => (saved.epochs_done, *e, "epochs"),
+                (None, Some(n)) => (saved.steps, *n, "steps"),
+                (None, None) => (0, 0, "steps"),
+            };
+            if done > asked {
                 return Err(GraphError::Checkpoint {
                     path: cks.checkpoint(),
                     problem: format!(
-                        "holds {} epochs of training but the pipeline asks for {epochs}; rerun \
-                         with `--fresh` to train from the beginning (the checkpoint is \
-                         replaced), or choose another --out",
-                        saved.epochs_done
+                        "holds {done} {what} of training but the pipeline asks for {asked}; {}",
+                        crate::checkpoint::START_OVER
                     ),
                 });
             }
@@ -188,13 +193,15 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
     }
     let model = model_of(&facts)?;
     tracing::info!(pipeline = %p.name, source = %facts.describe, "running");
-    let stream = graph.take_source()?.start(SourceOptions {
+    let source = graph.take_source()?;
+    let source_opts = SourceOptions {
         seed: p.spec.seed,
         depth: facts.depth,
         crop: facts.crop as u32,
         model: Some(model.clone()),
         shard: opts.shard,
-    })?;
+    };
+    let start_source = || source.start(source_opts.clone());
     // The shard's sequences (the sources skip the others; this guards any that does not).
     let mine = |s: &Result<SequenceSamples, GraphError>| match (opts.shard, s) {
         (Some(shard), Ok(seq)) => shard.contains(seq.index),
@@ -219,13 +226,46 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         run.sequences = (0..facts.sequences).filter(|&i| shard.contains(i)).count();
     }
     let schedule_name = match &p.spec.schedule {
-        Schedule::Train { epochs, batch, learning_rate, final_learning_rate } => {
+        Schedule::Train {
+            epochs: Some(epochs), batch, learning_rate, final_learning_rate, ..
+        } => {
             let mut seqs: Vec<SequenceSamples> = Vec::new();
-            for s in stream.iter() {
+            for s in start_source()?.iter() {
                 seqs.push(s?);
             }
             run.train(&seqs, *epochs, *batch, *learning_rate, *final_learning_rate)?;
             "Train"
+        }
+        Schedule::Train {
+            steps: Some(steps),
+            batch,
+            learning_rate,
+            final_learning_rate,
+            shuffle,
+            repeat,
+            checkpoint_every,
+            workers,
+            keep_checkpoints,
+            ..
+        } => {
+            let plan = stream::StreamPlan {
+                steps: *steps,
+                batch: *batch,
+                learning_rate: *learning_rate,
+                final_learning_rate: *final_learning_rate,
+                shuffle: shuffle.unwrap_or(stream::DEFAULT_SHUFFLE),
+                repeat: repeat.unwrap_or(1),
+                checkpoint_every: checkpoint_every.unwrap_or(stream::DEFAULT_CHECKPOINT_EVERY),
+                workers: workers.unwrap_or(stream::DEFAULT_WORKERS),
+                keep_checkpoints: *keep_checkpoints,
+            };
+            run.train_stream(source.as_ref(), &source_opts, &plan)?;
+            "Train"
+        }
+        Schedule::Train { .. } => {
+            return Err(GraphError::Invalid(
+                "a Train schedule takes exactly one of `epochs` and `steps`".into(),
+            ))
         }
         Schedule::Adapt { iterations, learning_rate, pairs_per_batch, batchnorm } => {
             let bn = match batchnorm {
@@ -240,7 +280,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 pairs_per_batch: Some(*pairs_per_batch),
             };
             let pb = progress(opts.progress, (run.sequences * iterations) as u64, "adapt");
-            for seq in stream.iter().filter(mine) {
+            for seq in start_source()?.iter().filter(mine) {
                 run.fit_sequence(&seq?, &fit, &pb)?;
             }
             pb.finish_and_clear();
@@ -255,7 +295,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 pairs_per_batch: None,
             };
             let pb = progress(opts.progress, (run.sequences * iterations) as u64, "optimize");
-            for seq in stream.iter().filter(mine) {
+            for seq in start_source()?.iter().filter(mine) {
                 run.fit_sequence(&seq?, &fit, &pb)?;
             }
             pb.finish_and_clear();
@@ -263,7 +303,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
         }
         Schedule::Evaluate => {
             let pb = progress(opts.progress, run.sequences as u64, "evaluate");
-            for seq in stream.iter().filter(mine) {
+            for seq in start_source()?.iter().filter(mine) {
                 run.evaluate_only(&seq?)?;
                 pb.inc(1);
             }

@@ -359,10 +359,22 @@ impl Checker<'_> {
                 Some(hint.to_string()),
             ))
         };
-        // The prepared frames the run holds at once: Train keeps every sequence, the other
-        // schedules the sequence being fitted and the ones the source prepares ahead.
+        // The prepared frames the run holds at once: Train keeps every sequence, streamed Train
+        // its shuffle window and the next one being filled, the other schedules the sequence
+        // being fitted and the ones the source prepares ahead.
         if let Some(frames) = frames {
             let (held, what) = match self.spec.schedule {
+                Schedule::Train { steps: Some(_), shuffle, .. } => {
+                    let window = shuffle.unwrap_or(crate::run::stream::DEFAULT_SHUFFLE) as f64;
+                    (
+                        frames * (2.0 * window + 2.0),
+                        format!(
+                            "source `{sid}`: streamed Train holds two windows of {window} \
+                             sequences x {frames} frames ({:.1} MiB per frame at crop {crop})",
+                            per_frame / (1u64 << 20) as f64
+                        ),
+                    )
+                }
                 Schedule::Train { .. } => (
                     frames * sequences,
                     format!(
@@ -421,8 +433,61 @@ impl Checker<'_> {
             Err(self.error(at, message.to_string(), Some(hint.to_string())))
         };
         match &self.spec.schedule {
-            Schedule::Train { epochs, batch, learning_rate, final_learning_rate } => {
-                positive_usize("epochs", *epochs).map_err(|p| self.error(at, p, None))?;
+            Schedule::Train {
+                epochs,
+                steps,
+                batch,
+                learning_rate,
+                final_learning_rate,
+                shuffle,
+                repeat,
+                checkpoint_every,
+                workers,
+                keep_checkpoints,
+            } => {
+                match (epochs, steps) {
+                    (Some(e), None) => {
+                        positive_usize("epochs", *e).map_err(|p| self.error(at, p, None))?;
+                        let streamed = [
+                            ("shuffle", shuffle.is_some()),
+                            ("repeat", repeat.is_some()),
+                            ("checkpoint_every", checkpoint_every.is_some()),
+                            ("workers", workers.is_some()),
+                            ("keep_checkpoints", *keep_checkpoints),
+                        ];
+                        if let Some((f, _)) = streamed.iter().find(|(_, set)| *set) {
+                            return fail(
+                                &format!("`{f}` belongs to the streamed Train form (`steps`), not to `epochs`"),
+                                "use `steps: N` to stream fresh sequences, or drop the setting",
+                            );
+                        }
+                    }
+                    (None, Some(n)) => {
+                        positive_usize("steps", *n).map_err(|p| self.error(at, p, None))?;
+                        for (f, v) in [
+                            ("shuffle", shuffle),
+                            ("repeat", repeat),
+                            ("checkpoint_every", checkpoint_every),
+                            ("workers", workers),
+                        ] {
+                            if let Some(v) = v {
+                                positive_usize(f, *v).map_err(|p| self.error(at, p, None))?;
+                            }
+                        }
+                        if !has(|k| k.name() == "SyntheticSequences") {
+                            return fail(
+                                "the streamed Train form (`steps`) needs a SyntheticSequences source",
+                                "only the generator can draw fresh sequences; use `epochs` for clips from disk",
+                            );
+                        }
+                    }
+                    _ => {
+                        return fail(
+                            "a Train schedule takes exactly one of `epochs` (passes over the source, in memory) and `steps` (streamed from the generator)",
+                            "e.g. Train(epochs: 20, ..) or Train(steps: 20000, ..)",
+                        )
+                    }
+                }
                 if *batch < 2 {
                     return Err(self.error(
                         at,
