@@ -398,18 +398,8 @@ impl Run<'_> {
                     None => learning_rate,
                 };
                 let samples: Vec<Sample> = chunk.iter().map(|&i| frames[i].clone()).collect();
-                let frame_ids = ids(&samples);
-                let mut step = Step {
-                    frames: &frame_ids,
-                    pairs: &[],
-                    mode: Mode::Train,
-                    adam: AdamConfig { lr, ..AdamConfig::default() },
-                    bn: BnMode::BatchStats,
-                    model: &self.model,
-                    sinks: &mut self.sinks,
-                };
                 let _span = tracing::info_span!("train", epoch, step = k).entered();
-                let losses = self.graph.step(&samples, &mut step, true)?;
+                let losses = self.train_step(&samples, lr)?;
                 if epoch + 1 == epochs {
                     self.rec.add_final(&losses);
                 }
@@ -428,6 +418,26 @@ impl Run<'_> {
         }
         pb.finish_and_clear();
         Ok(())
+    }
+
+    /// One supervised training step on `samples` at learning rate `lr` (both Train forms):
+    /// batch statistics in BatchNorm, Adam.
+    pub(crate) fn train_step(
+        &mut self,
+        samples: &[Sample],
+        lr: f32,
+    ) -> Result<Vec<(usize, f64)>, GraphError> {
+        let frame_ids = ids(samples);
+        let mut step = Step {
+            frames: &frame_ids,
+            pairs: &[],
+            mode: Mode::Train,
+            adam: AdamConfig { lr, ..AdamConfig::default() },
+            bn: BnMode::BatchStats,
+            model: &self.model,
+            sinks: &mut self.sinks,
+        };
+        self.graph.step(samples, &mut step, true)
     }
 
     /// The seed of sequence `index` (every node's per-sequence randomness derives from it).

@@ -13,18 +13,16 @@
 //! the step; a rerun regenerates the current window from its first sequence, skips the batches
 //! already done and continues exactly.
 
-use super::{ids, progress, Run};
+use super::{progress, Run};
 pub(crate) use crate::checkpoint::StreamPosition;
 use crate::checkpoint::{Checkpoints, TrainState};
 use crate::error::{GraphError, ResultExt};
-use crate::nodes::{Mode, Step};
 use crate::sample::{Sample, SequenceSamples};
 use crate::schema::cosine_learning_rate;
 use crate::sources::{Source, SourceOptions};
 use crate::writers::write_json;
 use crossbeam::channel::TryRecvError;
 use mocap_data::rng::Rng;
-use mocap_net::{AdamConfig, BnMode};
 use serde::Serialize;
 use std::collections::HashSet;
 use std::time::Instant;
@@ -243,18 +241,8 @@ impl Run<'_> {
                     .iter()
                     .map(|&i| frames[i].clone())
                     .collect();
-                let frame_ids = ids(&samples);
-                let mut step = Step {
-                    frames: &frame_ids,
-                    pairs: &[],
-                    mode: Mode::Train,
-                    adam: AdamConfig { lr, ..AdamConfig::default() },
-                    bn: BnMode::BatchStats,
-                    model: &self.model,
-                    sinks: &mut self.sinks,
-                };
                 let _span = tracing::info_span!("train", window, step = s).entered();
-                let losses = self.graph.step(&samples, &mut step, true)?;
+                let losses = self.train_step(&samples, lr)?;
                 // The final losses: the last window's worth of steps.
                 if s + spw >= plan.steps {
                     self.rec.add_final(&losses);
