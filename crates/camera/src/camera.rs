@@ -5,7 +5,7 @@
 
 use crate::error::{CameraError, Result};
 use crate::real::Real;
-use crate::rotation::{euler_to_matrix, mat_vec, EulerFactors, Mat3};
+use crate::rotation::{euler_to_matrix, euler_vjp, mat_vec, transpose, Mat3};
 use mocap_types::Crop;
 
 /// Which projection a [`Camera`] uses and which of its parameters a pipeline treats as free.
@@ -299,6 +299,51 @@ impl Camera {
         Ok(self.finish(acc).to_grad())
     }
 
+    /// The exact reverse-mode gradient of [`Camera::to_camera`] (`R X + (tx, ty, D)`): given
+    /// `grad_cam = d loss / d (camera-frame point)` per point, returns `d loss / d camera
+    /// parameters` (angles, `tx`, `ty`, `depth`; `focal` is 0) and, when `grad_points` is
+    /// given, writes (overwrites) `d loss / d X = R^T grad_cam` per point.
+    ///
+    /// ```
+    /// use mocap_camera::{Camera, CameraParams, Projection};
+    /// let cam = Camera {
+    ///     params: CameraParams { angles: [0.0; 3], tx: 0.0, ty: 0.0, depth: 5.0, focal: 500.0 },
+    ///     principal_point: [0.0, 0.0],
+    ///     projection: Projection::FixedDepth,
+    /// };
+    /// let g = cam.to_camera_vjp(&[[1.0, 0.0, 0.0]], &[[0.0, 0.0, 1.0]], None).unwrap();
+    /// assert_eq!(g.depth, 1.0);
+    /// ```
+    ///
+    /// # Errors
+    /// [`crate::CameraError`] when the lengths differ.
+    pub fn to_camera_vjp(
+        &self,
+        points: &[[f32; 3]],
+        grad_cam: &[[f32; 3]],
+        grad_points: Option<&mut [[f32; 3]]>,
+    ) -> Result<CameraGrad> {
+        check_len("grad_cam", points.len(), grad_cam.len())?;
+        let r = self.rotation();
+        let mut acc = Accum::<f32>::default();
+        let mut out = grad_points;
+        if let Some(o) = &out {
+            check_len("grad_points", points.len(), o.len())?;
+        }
+        for (i, (x, g)) in points.iter().zip(grad_cam).enumerate() {
+            for k in 0..3 {
+                acc.t[k] += g[k];
+                for j in 0..3 {
+                    acc.r[k][j] += g[k] * x[j];
+                }
+            }
+            if let Some(o) = out.as_deref_mut() {
+                o[i] = mat_vec(&transpose(&r), *g);
+            }
+        }
+        Ok(self.finish(acc).to_grad())
+    }
+
     /// The gradient in any float type (`f64` gives the reference used in tests); the buffers
     /// are zipped, so the shortest length wins (the public wrappers check lengths).
     pub fn vjp_generic<T: Real>(
@@ -326,16 +371,7 @@ impl Camera {
 
     /// Chains the accumulated d loss / d R through the Euler angles.
     fn finish<T: Real>(&self, acc: Accum<T>) -> GradGeneric<T> {
-        let factors = EulerFactors::new(self.params.angles.map(|x| T::from_f64(x as f64)));
-        let d = factors.derivatives();
-        let mut g_ang = [T::ZERO; 3];
-        for (k, dk) in d.iter().enumerate() {
-            for i in 0..3 {
-                for j in 0..3 {
-                    g_ang[k] += acc.r[i][j] * dk[i][j];
-                }
-            }
-        }
+        let g_ang = euler_vjp(self.params.angles.map(|x| T::from_f64(x as f64)), &acc.r);
         GradGeneric { angles: g_ang, translation: acc.t, focal: acc.f }
     }
 

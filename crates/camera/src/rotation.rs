@@ -95,6 +95,60 @@ pub fn euler_to_matrix<T: Real>(angles: [T; 3]) -> Mat3<T> {
     EulerFactors::new(angles).matrix()
 }
 
+/// Chains a gradient with respect to the matrix `R = Rx(a) Ry(b) Rz(c)` through the Euler
+/// angles: given `grad_r[i][j] = d loss / d R[i][j]`, returns `d loss / d [a, b, c]`.
+///
+/// ```
+/// use mocap_camera::rotation::{euler_to_matrix, euler_vjp};
+/// // loss = R[0][2] = sin b: d loss / d b = cos b, the other two are 0.
+/// let mut g = [[0.0f64; 3]; 3];
+/// g[0][2] = 1.0;
+/// let d = euler_vjp([0.3, 0.4, -1.0], &g);
+/// assert!((d[1] - 0.4f64.cos()).abs() < 1e-12 && d[0].abs() < 1e-12 && d[2].abs() < 1e-12);
+/// ```
+pub fn euler_vjp<T: Real>(angles: [T; 3], grad_r: &Mat3<T>) -> [T; 3] {
+    let d = EulerFactors::new(angles).derivatives();
+    let mut g = [T::ZERO; 3];
+    for (k, dk) in d.iter().enumerate() {
+        for i in 0..3 {
+            for j in 0..3 {
+                g[k] += grad_r[i][j] * dk[i][j];
+            }
+        }
+    }
+    g
+}
+
+/// The squared chordal (Frobenius) distance `|R(angles) - target|^2` between the rotation of
+/// Euler angles and a target rotation, with its gradient with respect to the angles.
+///
+/// For rotations it equals `4 (1 - cos theta)` for the angle `theta` of `R^T target`: a
+/// function of the rotation only, smooth everywhere, so a regression to it has none of the
+/// jumps of comparing Euler angles (a body turning past side-on jumps from `(pi, b, 0)` to
+/// `(0, pi - b, pi)`) and is the same at the gimbal angles `b = +-pi/2`.
+///
+/// ```
+/// use mocap_camera::rotation::{euler_to_matrix, euler_chordal};
+/// let a = [0.2f64, -1.3, 2.9];
+/// // The same rotation through other angles: distance 0.
+/// let b = [a[0] + std::f64::consts::PI, std::f64::consts::PI - a[1], a[2] + std::f64::consts::PI];
+/// let (d, _) = euler_chordal(b, &euler_to_matrix(a));
+/// assert!(d < 1e-20);
+/// ```
+pub fn euler_chordal<T: Real>(angles: [T; 3], target: &Mat3<T>) -> (T, [T; 3]) {
+    let r = euler_to_matrix(angles);
+    let mut value = T::ZERO;
+    let mut grad_r = [[T::ZERO; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            let e = r[i][j] - target[i][j];
+            value += e * e;
+            grad_r[i][j] = e + e;
+        }
+    }
+    (value, euler_vjp(angles, &grad_r))
+}
+
 /// Euler angles `[a, b, c]` with `R = Rx(a) Ry(b) Rz(c)` (see the module docs for ranges and
 /// the gimbal case). `m` should be a rotation; entries are clamped so a slightly non-orthogonal
 /// input gives finite angles.
@@ -220,6 +274,44 @@ mod tests {
         let rx = euler_to_matrix([std::f64::consts::FRAC_PI_2, 0.0, 0.0]);
         let y = mat_vec(&rx, [0.0, 1.0, 0.0]);
         assert!((y[2] - 1.0).abs() < 1e-15 && y[1].abs() < 1e-15);
+    }
+
+    #[test]
+    fn chordal_distance_gradient_matches_finite_differences() {
+        let mut seed = 11;
+        for _ in 0..50 {
+            let mut rnd = |s: f64| (lcg(&mut seed) * 2.0 - 1.0) * s;
+            let ang = [rnd(3.1), rnd(1.55), rnd(3.1)];
+            let target = euler_to_matrix([rnd(3.1), rnd(1.55), rnd(3.1)]);
+            let (d, g) = euler_chordal(ang, &target);
+            // 4 (1 - cos theta) for the relative rotation.
+            let rel = matmul(&transpose(&euler_to_matrix(ang)), &target);
+            let cos = 0.5 * (rel[0][0] + rel[1][1] + rel[2][2] - 1.0);
+            assert!((d - 4.0 * (1.0 - cos)).abs() < 1e-12, "{d} vs {cos}");
+            for k in 0..3 {
+                let h = 1e-6;
+                let (mut p, mut m) = (ang, ang);
+                p[k] += h;
+                m[k] -= h;
+                let fd = (euler_chordal(p, &target).0 - euler_chordal(m, &target).0) / (2.0 * h);
+                assert!(
+                    (g[k] - fd).abs() < 1e-7 * fd.abs().max(1.0),
+                    "angle {k}: {} vs {fd}",
+                    g[k]
+                );
+            }
+        }
+        // At the gimbal angle the gradient stays finite and exact.
+        let ang = [0.4, std::f64::consts::FRAC_PI_2, -0.2];
+        let target = euler_to_matrix([0.1, 1.2, 0.3]);
+        let (_, g) = euler_chordal(ang, &target);
+        let h = 1e-6;
+        let mut p = ang;
+        p[0] += h;
+        let mut m = ang;
+        m[0] -= h;
+        let fd = (euler_chordal(p, &target).0 - euler_chordal(m, &target).0) / (2.0 * h);
+        assert!((g[0] - fd).abs() < 1e-7);
     }
 
     #[test]

@@ -223,3 +223,77 @@ fn crop_camera_round_trip() {
             && (back.principal_point[1] - 119.5).abs() < 1e-3
     );
 }
+
+/// `to_camera_vjp` against central differences of `sum w . (R X + t)` in f64.
+#[test]
+fn camera_frame_gradients_match_finite_differences() {
+    let mut seed = 5;
+    let cam = Camera {
+        params: CameraParams {
+            angles: [
+                lcg(&mut seed) as f32 * 3.0,
+                lcg(&mut seed) as f32 * 1.5,
+                lcg(&mut seed) as f32 * 3.0,
+            ],
+            tx: 0.1,
+            ty: -0.2,
+            depth: 5.0,
+            focal: 500.0,
+        },
+        principal_point: [0.0, 0.0],
+        projection: Projection::FixedDepth,
+    };
+    let n = 24;
+    let pts: Vec<[f32; 3]> = (0..n)
+        .map(|_| [lcg(&mut seed) as f32, lcg(&mut seed) as f32, lcg(&mut seed) as f32])
+        .collect();
+    let w: Vec<[f32; 3]> = (0..n)
+        .map(|_| [lcg(&mut seed) as f32, lcg(&mut seed) as f32, lcg(&mut seed) as f32])
+        .collect();
+    let mut gx = vec![[0.0f32; 3]; n];
+    let g = cam.to_camera_vjp(&pts, &w, Some(&mut gx)).unwrap();
+    let value = |v: [f64; 6], pts: &[[f64; 3]]| -> f64 {
+        let r = mocap_camera::euler_to_matrix([v[0], v[1], v[2]]);
+        pts.iter()
+            .zip(&w)
+            .map(|(x, w)| {
+                (0..3)
+                    .map(|i| {
+                        let c = r[i][0] * x[0] + r[i][1] * x[1] + r[i][2] * x[2] + v[3 + i];
+                        c * f64::from(w[i])
+                    })
+                    .sum::<f64>()
+            })
+            .sum()
+    };
+    let p = &cam.params;
+    let v0 = [p.angles[0], p.angles[1], p.angles[2], p.tx, p.ty, p.depth].map(f64::from);
+    let p64: Vec<[f64; 3]> = pts.iter().map(|x| x.map(f64::from)).collect();
+    let analytic = [g.angles[0], g.angles[1], g.angles[2], g.tx, g.ty, g.depth];
+    for k in 0..6 {
+        let h = 1e-6;
+        let (mut a, mut b) = (v0, v0);
+        a[k] += h;
+        b[k] -= h;
+        let fd = (value(a, &p64) - value(b, &p64)) / (2.0 * h);
+        assert!(
+            (f64::from(analytic[k]) - fd).abs() < 1e-4 * fd.abs().max(1.0),
+            "param {k}: {} vs {fd}",
+            analytic[k]
+        );
+    }
+    assert_eq!(g.focal, 0.0);
+    for i in [0, 5, 23] {
+        for j in 0..3 {
+            let h = 1e-6;
+            let mut a = p64.clone();
+            a[i][j] += h;
+            let mut b = p64.clone();
+            b[i][j] -= h;
+            let fd = (value(v0, &a) - value(v0, &b)) / (2.0 * h);
+            assert!((f64::from(gx[i][j]) - fd).abs() < 1e-4 * fd.abs().max(1.0), "point {i} {j}");
+        }
+    }
+    // A length mismatch is an error, not a panic.
+    assert!(cam.to_camera_vjp(&pts, &w[..3], None).is_err());
+}

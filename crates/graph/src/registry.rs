@@ -247,6 +247,7 @@ registry! {
     SegmentationLoss => n::losses::SegmentationLoss,
     MotionLoss => n::losses::MotionLoss,
     ParameterSupervision => n::losses::ParameterSupervision,
+    JointSupervision => n::losses::JointSupervision,
     PosePrior => n::pose_prior::PosePrior,
     Teacher => n::drift::Teacher,
     ParameterAnchor => n::drift::ParameterAnchor,

@@ -7,7 +7,8 @@
 
 use mocap_graph::nodes::geometry::{Camera, Smpl, Visibility};
 use mocap_graph::nodes::losses::{
-    KeypointLoss, MotionLoss, ParameterSupervision, SegmentationLoss,
+    JointSupervision, JointSupervisionSettings, KeypointLoss, MotionLoss, ParameterSupervision,
+    RotationLoss, SegmentationLoss,
 };
 use mocap_graph::nodes::pose_prior::{PosePrior, PosePriorSettings};
 use mocap_graph::nodes::predictors::{FreeParameters, GroundTruth, Regressor};
@@ -610,8 +611,14 @@ fn motion_loss_vanishes_on_the_flow_and_its_gradient_is_exact() {
 #[test]
 fn parameter_supervision_is_zero_at_the_truth_and_its_gradient_is_exact() {
     let out = temp_dir("sup");
-    let s =
-        SupervisionSettings { pose: 1.0, shape: 0.05, angles: 1.0, translation: 0.1, focal: 0.1 };
+    let s = SupervisionSettings {
+        pose: 1.0,
+        shape: 0.05,
+        angles: 1.0,
+        translation: 0.1,
+        focal: 0.1,
+        rotation: RotationLoss::Angles,
+    };
     let mut n = node::<ParameterSupervision>(&s, &out);
     let d = data();
     let truth = truth();
@@ -644,6 +651,144 @@ fn parameter_supervision_is_zero_at_the_truth_and_its_gradient_is_exact() {
     check("angles[1]", g[1].angles[1], &|p, h| p.angles[1] += h);
     // The focal step is 100 h: compare d loss / d (focal / 100).
     check("focal", 100.0 * g[1].focal, &|p, h| p.focal += 100.0 * h);
+}
+
+#[test]
+fn matrix_rotation_supervision_sees_rotations_not_angles_and_its_gradient_is_exact() {
+    let out = temp_dir("sup_matrix");
+    let s = SupervisionSettings {
+        pose: 1.0,
+        shape: 0.05,
+        angles: 2.0,
+        translation: 0.1,
+        focal: 0.1,
+        rotation: RotationLoss::Matrix,
+    };
+    let mut n = node::<ParameterSupervision>(&s, &out);
+    let d = data();
+    let truth = truth();
+    let mut run = Run::new(Mode::Train, &out);
+    let at = |run: &mut Run, n: &mut dyn Node, p: &[Params]| {
+        loss_of(
+            &run.forward(n, &[("params", &Value::Params(p.to_vec())), ("gt", &d["gt"])]).unwrap(),
+        )
+    };
+    assert!(at(&mut run, n.as_mut(), &truth).abs() < 1e-10);
+    // The same rotations through the other Euler triple (a + pi, pi - b, c + pi): still zero,
+    // where the angle regression sees three large differences.
+    let pi = std::f32::consts::PI;
+    let mut twin = truth.clone();
+    twin.iter_mut().for_each(|p| p.angles = [p.angles[0] + pi, pi - p.angles[1], p.angles[2] + pi]);
+    assert!(at(&mut run, n.as_mut(), &twin).abs() < 1e-9, "{}", at(&mut run, n.as_mut(), &twin));
+    let mut angles = node::<ParameterSupervision>(
+        &SupervisionSettings { rotation: RotationLoss::Angles, ..s.clone() },
+        &out,
+    );
+    assert!(at(&mut run, angles.as_mut(), &twin) > 1.0);
+    // Off the truth: the rotation term is 2 |R - R_true|^2 and the gradient is exact.
+    let mut p = truth.clone();
+    p.iter_mut().for_each(|p| {
+        p.pose[3] += 0.2;
+        p.angles[0] += 0.5;
+        p.angles[1] -= 0.3;
+    });
+    at(&mut run, n.as_mut(), &p);
+    let g = run.backward(n.as_mut(), &[], Grads::new());
+    let Some(Grad::Params(g)) = g.get("params") else { panic!() };
+    let h = 1e-3;
+    let mut check = |name: &str, an: f32, set: &dyn Fn(&mut Params, f32)| {
+        let (mut a, mut b) = (p.clone(), p.clone());
+        set(&mut a[1], h);
+        set(&mut b[1], -h);
+        let fd =
+            (at(&mut run, n.as_mut(), &a) - at(&mut run, n.as_mut(), &b)) / (2.0 * f64::from(h));
+        assert!((f64::from(an) - fd).abs() < 1e-2 * fd.abs().max(1e-2), "{name}: {an} vs {fd}");
+    };
+    for k in 0..3 {
+        check(&format!("angles[{k}]"), g[1].angles[k], &|p, h| p.angles[k] += h);
+    }
+    check("pose[3]", g[1].pose[3], &|p, h| p.pose[3] += h);
+}
+
+#[test]
+fn joint_supervision_through_the_body_and_camera_has_an_exact_gradient() {
+    let out = temp_dir("joint_sup");
+    let mut smpl = node::<Smpl>(&SmplSettings::default(), &out);
+    let mut cam = node::<Camera>(&CameraSettings::default(), &out);
+    let mut sup = node::<JointSupervision>(&JointSupervisionSettings { weight: 3.0 }, &out);
+    let mut run = Run::new(Mode::Adapt, &out);
+    let d = data();
+    // params -> body -> camera -> loss, and its gradient chained back by hand.
+    let mut eval = |p: &[Params], grad: bool| -> (f64, Option<Vec<Params>>) {
+        let pv = Value::Params(p.to_vec());
+        let body = run.forward(smpl.as_mut(), &[("params", &pv)]).unwrap();
+        let cam_in = [
+            ("params", &pv),
+            ("crop", &d["crop"]),
+            ("vertices", &body["vertices"]),
+            ("joints", &body["joints"]),
+        ];
+        let c = run.forward(cam.as_mut(), &cam_in).unwrap();
+        let sup_in = [("joints", &c["joints_cam"]), ("gt", &d["gt"])];
+        let loss = loss_of(&run.forward(sup.as_mut(), &sup_in).unwrap());
+        if !grad {
+            return (loss, None);
+        }
+        let g = run.backward(sup.as_mut(), &sup_in, Grads::new());
+        let gc = run.backward(
+            cam.as_mut(),
+            &cam_in,
+            [("joints_cam", g["joints"].clone())].into_iter().collect(),
+        );
+        let Some(Grad::Params(mut gp)) = gc.get("params").cloned() else {
+            panic!("no camera gradient")
+        };
+        let gb = run.backward(
+            smpl.as_mut(),
+            &[("params", &pv)],
+            [("joints", gc["joints"].clone())].into_iter().collect(),
+        );
+        let Some(Grad::Params(gs)) = gb.get("params") else { panic!("no body gradient") };
+        for (a, b) in gp.iter_mut().zip(gs) {
+            a.pose.iter_mut().zip(&b.pose).for_each(|(x, y)| *x += y);
+            (0..3).for_each(|k| a.angles[k] += b.angles[k]);
+        }
+        (loss, Some(gp))
+    };
+    let truth = truth();
+    // The truth's body in its camera is the true skeleton, pelvis aligned.
+    assert!(eval(&truth, false).0 < 1e-9, "{}", eval(&truth, false).0);
+    let mut p = truth.clone();
+    p.iter_mut().enumerate().for_each(|(i, p)| {
+        p.pose[5] += 0.3;
+        p.pose[40] -= 0.2 + 0.01 * i as f32;
+        p.angles[1] += 0.4;
+        p.angles[2] -= 0.2;
+    });
+    let (l, g) = eval(&p, true);
+    assert!(l > 1e-3, "{l}");
+    let g = g.unwrap();
+    for (w, k) in [(0usize, 5usize), (0, 40), (1, 0), (1, 1), (1, 2), (2, 0)] {
+        let h = 1e-3f32;
+        let bump = |q: &mut Params, h: f32| match w {
+            0 => q.pose[k] += h,
+            1 => q.angles[k] += h,
+            _ => q.trans[k] += h,
+        };
+        let (mut a, mut b) = (p.clone(), p.clone());
+        bump(&mut a[1], h);
+        bump(&mut b[1], -h);
+        let fd = (eval(&a, false).0 - eval(&b, false).0) / (2.0 * f64::from(h));
+        let an = f64::from(match w {
+            0 => g[1].pose[k],
+            1 => g[1].angles[k],
+            _ => g[1].trans[k],
+        });
+        assert!((an - fd).abs() < 5e-3 * fd.abs().max(1e-2), "group {w}[{k}]: {an} vs {fd}");
+    }
+    // Pelvis aligned: a translation changes nothing.
+    assert!(g.iter().all(|q| q.trans.iter().all(|t| t.abs() < 1e-6)));
+    assert!(JointSupervision::validate(&JointSupervisionSettings { weight: f32::NAN }).is_err());
 }
 
 #[test]

@@ -13,7 +13,7 @@
 //! "smooth": (kind: TemporalSmoothness(weight: 1.0), inputs: { "params": "net.params" }),
 //! ```
 
-use super::losses::{SupervisionNode, SupervisionSettings, LOSS};
+use super::losses::{RotationLoss, SupervisionNode, SupervisionSettings, LOSS};
 use super::predictors::{resolve_checkpoint, NetPreset, RegressorNode, HEATMAPS, IMAGE, PARAMS};
 use super::{check_weight, FrameId, Node, Step};
 use crate::error::{GraphError, ResultExt};
@@ -166,6 +166,7 @@ impl NodeDef for ParameterAnchor {
             angles: g.angles,
             translation: g.translation,
             focal: g.focal,
+            rotation: RotationLoss::Angles,
         });
         Ok(Built::Node(Box::new(AnchorNode { weight: s.weight, sup })))
     }

@@ -324,19 +324,41 @@ impl Node for CameraNode {
         let mut gp: Vec<Params> = params.iter().map(|_| Params::zeros(0.0)).collect();
         let mut out = Vec::new();
         let mut any = false;
-        for (port2d, _, port_in) in PROJECTED {
-            let Some(Grad::Points2(g2)) = grads.get(port2d.name) else { continue };
+        for (port2d, port3d, port_in) in PROJECTED {
+            // Gradients may arrive on the pixels, on the camera-frame points, or on both.
+            let g2 = match grads.get(port2d.name) {
+                Some(Grad::Points2(g)) => Some(g),
+                _ => None,
+            };
+            let gc = match grads.get(port3d.name) {
+                Some(Grad::Points3(g)) => Some(g),
+                _ => None,
+            };
+            if g2.is_none() && gc.is_none() {
+                continue;
+            }
             let (per, pts) = inputs.points3(&port_in)?;
             let mut g3 = vec![[0.0f32; 3]; pts.len()];
+            let mut scratch = vec![[0.0f32; 3]; per];
             for (i, (p, c)) in params.iter().zip(crops).enumerate() {
                 let cam = self.camera(p, &c.crop);
                 let r = i * per..(i + 1) * per;
-                let g = cam.vjp(&pts[r.clone()], &g2[r.clone()], Some(&mut g3[r]))?;
-                let q = &mut gp[i];
-                (0..3).for_each(|k| q.angles[k] += g.angles[k]);
-                q.trans[0] += g.tx;
-                q.trans[1] += g.ty;
-                q.focal += self.focal_grad(&g, p, &c.crop);
+                let mut add = |g: mocap_camera::CameraGrad| {
+                    let q = &mut gp[i];
+                    (0..3).for_each(|k| q.angles[k] += g.angles[k]);
+                    q.trans[0] += g.tx;
+                    q.trans[1] += g.ty;
+                    q.focal += self.focal_grad(&g, p, &c.crop);
+                };
+                if let Some(g2) = g2 {
+                    add(cam.vjp(&pts[r.clone()], &g2[r.clone()], Some(&mut g3[r.clone()]))?);
+                }
+                if let Some(gc) = gc {
+                    add(cam.to_camera_vjp(&pts[r.clone()], &gc[r.clone()], Some(&mut scratch))?);
+                    for (o, s) in g3[r].iter_mut().zip(&scratch) {
+                        (0..3).for_each(|k| o[k] += s[k]);
+                    }
+                }
             }
             any = true;
             out.push((port_in.name, Grad::Points3(g3)));

@@ -2,15 +2,16 @@
 //! supervised parameter regression. Each outputs one weighted scalar `loss` and, backwards,
 //! its gradient with respect to its differentiable input.
 
-use super::{check_weight, truth_params, Node, Step};
+use super::{check_weight, truth_frame, truth_params, Node, Step};
 use crate::error::{GraphError, ResultExt};
 use crate::layout::{from_flat, to_flat, FLAT, FOCAL, GROUPS};
 use crate::ports::{Grad, Grads, Inputs, Outputs, Port, PortType as T, Value};
 use crate::registry::{BuildContext, Built, NodeDef, Role, SettingsProblem};
 use crate::sample::{add_params, Params};
+use mocap_camera::{euler_chordal, euler_to_matrix};
 use mocap_losses::{
     GroupWeights, KeypointLoss as KeypointObjective, MotionLoss as MotionObjective,
-    ParameterSupervision as SupervisionObjective, Reduction,
+    ParameterSupervision as SupervisionObjective, PointSupervision as PointObjective, Reduction,
     SegmentationLoss as SegmentationObjective, SegmentationTarget, SegmentationWorkspace,
 };
 use mocap_types::{FlowField, Mask};
@@ -535,6 +536,23 @@ pub struct SupervisionSettings {
     /// Focal length.
     #[serde(default = "translation_weight")]
     pub focal: f32,
+    /// How the camera rotation (the global orientation) is compared; `Angles` by default.
+    #[serde(default)]
+    pub rotation: RotationLoss,
+}
+
+/// How [`ParameterSupervision`] compares the predicted camera rotation with the truth.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+pub enum RotationLoss {
+    /// The squared differences of the three Euler angles (each difference wrapped into
+    /// `(-pi, pi]`): the paper's regression. Its target jumps where the Euler decomposition
+    /// does (a body turning past side-on), so a network regressing it averages across the jump.
+    #[default]
+    Angles,
+    /// The squared chordal distance `|R_pred - R_true|^2` of the rotation matrices
+    /// (`4 (1 - cos theta)` for the angle `theta` between them; about `2 theta^2` when small),
+    /// times the `angles` weight: a function of the rotation alone, smooth everywhere.
+    Matrix,
 }
 
 /// Predicted parameters.
@@ -550,7 +568,7 @@ impl NodeDef for ParameterSupervision {
     const NAME: &'static str = "ParameterSupervision";
     const DOC: &'static str =
         "Weighted squared error of the parameters to the ground truth (pretraining).";
-    const SETTINGS: &'static str = "`pose`, `shape`, `angles`, `translation`, `focal` weights";
+    const SETTINGS: &'static str = "`pose`, `shape`, `angles`, `translation`, `focal` weights; `rotation` (Angles: the Euler angles' squared differences, the default; Matrix: the squared chordal distance of the rotations)";
     const ROLE: Role = Role::Loss;
     const INPUTS: &'static [Port] = &[PARAMS, GT];
     const OUTPUTS: &'static [Port] = &[LOSS];
@@ -581,24 +599,28 @@ fn wrap(a: f32) -> f32 {
 /// The running supervision loss.
 pub struct SupervisionNode {
     loss: SupervisionObjective,
+    /// The `angles` weight of the chordal rotation term (`RotationLoss::Matrix`; the
+    /// objective's own angle weight is then 0).
+    chordal: Option<f32>,
     grad: Vec<Params>,
 }
 
 impl SupervisionNode {
     /// From settings: the paper's weights by default; sums within groups.
     pub fn new(s: &SupervisionSettings) -> Self {
+        let chordal = (s.rotation == RotationLoss::Matrix).then_some(s.angles);
         let loss = SupervisionObjective {
             layout: crate::layout::LAYOUT,
             weights: GroupWeights {
                 pose: s.pose,
                 shape: s.shape,
-                angles: s.angles,
+                angles: if chordal.is_some() { 0.0 } else { s.angles },
                 translation: s.translation,
                 focal: s.focal,
             },
             reduction: Reduction::Sum,
         };
-        Self { loss, grad: Vec::new() }
+        Self { loss, chordal, grad: Vec::new() }
     }
 }
 
@@ -627,6 +649,11 @@ impl SupervisionNode {
             total += v.total;
             let mut gp = from_flat(&g);
             gp.focal = g[FOCAL] / p.focal.max(1e-3);
+            if let Some(w) = self.chordal {
+                let (d, ga) = euler_chordal(p.angles, &euler_to_matrix(t.angles));
+                total += f64::from(w * d);
+                (0..3).for_each(|k| gp.angles[k] = w * ga[k]);
+            }
             let s = (scale / b) as f32;
             let mut scaled = Params::zeros(0.0);
             add_params(&mut scaled, &gp, s);
@@ -656,5 +683,94 @@ impl Node for SupervisionNode {
         _grads: &Grads,
     ) -> Result<Vec<(&'static str, Grad)>, GraphError> {
         Ok(vec![(PARAMS.name, Grad::Params(self.grad.clone()))])
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+
+/// Settings of [`JointSupervision`].
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointSupervisionSettings {
+    /// Weight of the loss in the total.
+    #[serde(default = "one")]
+    pub weight: f32,
+}
+
+/// Camera-frame joints (the camera's `joints_cam`).
+pub const JOINTS_CAM: Port = Port::required("joints", T::Joints);
+
+/// Supervised regression of the 3D joints, pelvis aligned, in the camera's orientation.
+pub struct JointSupervision;
+
+impl NodeDef for JointSupervision {
+    type Settings = JointSupervisionSettings;
+    const NAME: &'static str = "JointSupervision";
+    const DOC: &'static str = "Squared 3D joint error to the ground truth after aligning the pelvis, in the camera's orientation (pretraining; what per-joint error measures).";
+    const SETTINGS: &'static str = "`weight`";
+    const ROLE: Role = Role::Loss;
+    const INPUTS: &'static [Port] = &[JOINTS_CAM, GT];
+    const OUTPUTS: &'static [Port] = &[LOSS];
+
+    fn validate(s: &JointSupervisionSettings) -> Result<(), SettingsProblem> {
+        check_weight("weight", s.weight)
+    }
+
+    fn build(s: &JointSupervisionSettings, _ctx: &BuildContext<'_>) -> Result<Built, GraphError> {
+        Ok(Built::Node(Box::new(JointSupervisionNode { weight: s.weight, grad: Vec::new() })))
+    }
+}
+
+/// The running joint supervision: `weight * mean over frames of mean over joints of
+/// |(p_j - p_0) - (t_j - t_0)|^2` (metres squared; joint 0 is the pelvis).
+pub struct JointSupervisionNode {
+    weight: f32,
+    grad: Vec<[f32; 3]>,
+}
+
+impl Node for JointSupervisionNode {
+    fn forward(&mut self, step: &mut Step<'_>, inputs: &Inputs<'_>) -> Result<Outputs, GraphError> {
+        let (per, joints) = inputs.points3(&JOINTS_CAM)?;
+        let truth = inputs.truth(&GT)?;
+        let frames = step.frames.len();
+        let scale = f64::from(self.weight) / frames.max(1) as f64;
+        self.grad = vec![[0.0; 3]; joints.len()];
+        let mut total = 0.0;
+        for i in 0..frames {
+            let t = &truth_frame(truth, step.frames, i)?.joints;
+            let n = per.min(t.len());
+            if n == 0 {
+                continue;
+            }
+            let p = &joints[i * per..i * per + n];
+            let rel = |x: &[[f32; 3]]| -> Vec<[f32; 3]> {
+                x.iter().map(|q| [q[0] - x[0][0], q[1] - x[0][1], q[2] - x[0][2]]).collect()
+            };
+            let mut g = vec![[0.0f32; 3]; n];
+            let v = PointObjective { reduction: Reduction::Mean }.value_and_grad(
+                &rel(p),
+                &rel(&t[..n]),
+                &mut g,
+            )?;
+            total += scale * v;
+            // p_0 enters every relative point with a minus sign.
+            let root: [f32; 3] =
+                g.iter().fold([0.0; 3], |a, x| [a[0] + x[0], a[1] + x[1], a[2] + x[2]]);
+            let out = &mut self.grad[i * per..i * per + n];
+            for (o, x) in out.iter_mut().zip(&g) {
+                *o = x.map(|c| (scale * f64::from(c)) as f32);
+            }
+            (0..3).for_each(|k| out[0][k] -= (scale * f64::from(root[k])) as f32);
+        }
+        Ok(vec![(LOSS.name, Value::Loss(total))])
+    }
+
+    fn backward(
+        &mut self,
+        _step: &mut Step<'_>,
+        _inputs: &Inputs<'_>,
+        _grads: &Grads,
+    ) -> Result<Vec<(&'static str, Grad)>, GraphError> {
+        Ok(vec![(JOINTS_CAM.name, Grad::Points3(self.grad.clone()))])
     }
 }

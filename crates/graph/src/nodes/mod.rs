@@ -20,7 +20,8 @@ pub mod source;
 
 pub use geometry::{CameraNode, CameraSettings, Projection, SmplNode, SmplSettings, NOMINAL_DEPTH};
 pub use losses::{
-    KeypointLossSettings, MotionLossSettings, SegmentationLossSettings, SupervisionSettings,
+    KeypointLossSettings, MotionLossSettings, RotationLoss, SegmentationLossSettings,
+    SupervisionSettings,
 };
 pub use predictors::{FreeInit, FreeParametersSettings, NetPreset, RegressorSettings};
 pub use sinks::WriterSettings;
@@ -158,14 +159,22 @@ pub(crate) fn check_weight(
 }
 
 /// The ground-truth parameters of batch entry `i`, or an error naming the frame.
+pub(crate) fn truth_frame<'a>(
+    truth: &'a [Option<std::sync::Arc<crate::sample::FrameTruth>>],
+    frames: &[FrameId],
+    i: usize,
+) -> Result<&'a crate::sample::FrameTruth, GraphError> {
+    truth.get(i).and_then(|t| t.as_deref()).ok_or_else(|| GraphError::Frame {
+        sequence: frames.get(i).map_or(0, |f| f.sequence),
+        frame: frames.get(i).map_or(0, |f| f.frame),
+        problem: "has no ground truth".into(),
+    })
+}
+
 pub(crate) fn truth_params<'a>(
     truth: &'a [Option<std::sync::Arc<crate::sample::FrameTruth>>],
     frames: &[FrameId],
     i: usize,
 ) -> Result<&'a Params, GraphError> {
-    truth.get(i).and_then(|t| t.as_ref()).map(|t| &t.params).ok_or_else(|| GraphError::Frame {
-        sequence: frames.get(i).map_or(0, |f| f.sequence),
-        frame: frames.get(i).map_or(0, |f| f.frame),
-        problem: "has no ground truth".into(),
-    })
+    truth_frame(truth, frames, i).map(|t| &t.params)
 }
