@@ -3,8 +3,10 @@
 #
 #   scripts/protocol.sh [SIZE] [STEP...]
 #
-# SIZE: `small` (default; finishes in about an hour on 2 cores) or `full` (the paper's sizes:
-# hours; resumable). STEP: `pretrain`, `validate`, `test`, `report` (default: all four), or
+# SIZE: `small` (default; finishes in about an hour on 2 cores: small pretrainings of 2000
+# frames), `medium` (the full streamed pretraining recipe `pipelines/pretrain_stream.ron` per
+# run, evaluated on 8 test sequences of 12 frames) or `full` (the streamed recipe and the
+# paper's evaluation sizes: hours; resumable). STEP: `pretrain`, `validate`, `test`, `report` (default: all four), or
 # `fixed` (only the test rows no validation choice touches, for the finished pretrainings) or
 # `optimize` (only the direct-optimisation baseline).
 #
@@ -40,8 +42,9 @@ P=pipelines/protocol
 # first OPT_RUNS runs only: compute goes to more runs of the self-supervised rows.
 case $SIZE in
   small) RUNS=${RUNS:-3} PRE_SEQS=200 PRE_FRAMES=10 PRE_EPOCHS=12 SEQS=4 VAL_SEQS=4 FRAMES=12 OPT_RUNS=1 OPT_ITERS=150 ;;
-  full) RUNS=${RUNS:-3} PRE_SEQS=300 PRE_FRAMES=10 PRE_EPOCHS=20 SEQS=20 VAL_SEQS=10 FRAMES=30 OPT_RUNS=3 OPT_ITERS=300 ;;
-  *) echo "protocol: unknown size $SIZE (small or full)" >&2; exit 2 ;;
+  medium) RUNS=${RUNS:-3} PRE_STREAM=1 SEQS=8 VAL_SEQS=4 FRAMES=12 OPT_RUNS=1 OPT_ITERS=150 ;;
+  full) RUNS=${RUNS:-3} PRE_STREAM=1 SEQS=20 VAL_SEQS=10 FRAMES=30 OPT_RUNS=3 OPT_ITERS=300 ;;
+  *) echo "protocol: unknown size $SIZE (small, medium or full)" >&2; exit 2 ;;
 esac
 
 if [ ! -x "$BIN" ] || [ ! -x "$REPORT" ]; then
@@ -53,7 +56,7 @@ fi
 
 # The Mix motion of a split (the clip lists of SPLITS.md).
 motion() {
-  echo "Mix(mocap: (dir: \"data/motion\", split: $1, explicit_split: (train: [\"01_01\", \"humanoid3d_backflip\", \"humanoid3d_cartwheel\", \"humanoid3d_crawl\", \"humanoid3d_jump\", \"humanoid3d_punch\", \"humanoid3d_roll\", \"humanoid3d_run\", \"humanoid3d_spin\", \"humanoid3d_walk\"], validation: [\"humanoid3d_dance_b\", \"humanoid3d_getup_faceup\", \"humanoid3d_kick\"], test: [\"humanoid3d_dance_a\", \"humanoid3d_getup_facedown\", \"humanoid3d_spinkick\"])), fraction: 0.5)"
+  echo "Mix(mocap: (dir: \"data/motion\", split: $1, explicit_split: (train: [\"humanoid3d_backflip\", \"humanoid3d_cartwheel\", \"humanoid3d_crawl\", \"humanoid3d_dance_b\", \"humanoid3d_getup_faceup\", \"humanoid3d_jump\", \"humanoid3d_kick\", \"humanoid3d_roll\", \"humanoid3d_spin\", \"humanoid3d_walk\"], validation: [\"01_01\", \"humanoid3d_punch\", \"humanoid3d_run\"], test: [\"humanoid3d_dance_a\", \"humanoid3d_getup_facedown\", \"humanoid3d_spinkick\"])), fraction: 0.5)"
 }
 
 ckpt() {
@@ -74,9 +77,15 @@ pretrain() {
     if [ -f "$dir/summary.json" ]; then log "done: $dir"; continue; fi
     log "pretrain r$r"
     mkdir -p "$OUT/pretrain"
-    "$BIN" $P/pretrain.ron --out "$dir" --quiet --set seed="$r" \
-      --set data.sequences=$PRE_SEQS --set data.frames=$PRE_FRAMES --set schedule.epochs=$PRE_EPOCHS \
-      --set "data.motion=$(motion Train)" > "$dir.log" 2>&1 || { log "FAILED: $dir.log"; return 1; }
+    if [ -n "${PRE_STREAM:-}" ]; then
+      # The streamed recipe (its train split is SPLITS.md's); a rerun resumes its checkpoint.
+      "$BIN" pipelines/pretrain_stream.ron --out "$dir" --quiet --set seed="$r" \
+        > "$dir.log" 2>&1 || { log "FAILED: $dir.log"; return 1; }
+    else
+      "$BIN" $P/pretrain.ron --out "$dir" --quiet --set seed="$r" \
+        --set data.sequences=$PRE_SEQS --set data.frames=$PRE_FRAMES --set schedule.epochs=$PRE_EPOCHS \
+        --set "data.motion=$(motion Train)" > "$dir.log" 2>&1 || { log "FAILED: $dir.log"; return 1; }
+    fi
   done
 }
 
