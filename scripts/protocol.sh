@@ -59,13 +59,11 @@ motion() {
   echo "Mix(mocap: (dir: \"data/motion\", split: $1, explicit_split: (train: [\"humanoid3d_backflip\", \"humanoid3d_cartwheel\", \"humanoid3d_crawl\", \"humanoid3d_dance_b\", \"humanoid3d_getup_faceup\", \"humanoid3d_jump\", \"humanoid3d_kick\", \"humanoid3d_roll\", \"humanoid3d_spin\", \"humanoid3d_walk\"], validation: [\"01_01\", \"humanoid3d_punch\", \"humanoid3d_run\"], test: [\"humanoid3d_dance_a\", \"humanoid3d_getup_facedown\", \"humanoid3d_spinkick\"])), fraction: 0.5)"
 }
 
-ckpt() {
-  if [ -n "${PRETRAIN_ROOT:-}" ]; then
-    echo "$PRETRAIN_ROOT/r$1/checkpoints/regressor.safetensors"
-  else
-    echo "$OUT/pretrain/r$1/checkpoints/regressor.safetensors"
-  fi
-}
+pre_dir() { echo "${PRETRAIN_ROOT:-$OUT/pretrain}/r$1"; }
+ckpt() { echo "$(pre_dir "$1")/checkpoints/regressor.safetensors"; }
+# A pretraining is finished when its summary exists (a running or interrupted streamed run
+# already has a checkpoint, mid-schedule).
+pretrained() { [ -f "$(pre_dir "$1")/summary.json" ] && [ -f "$(ckpt "$1")" ]; }
 
 log() { echo "[$(date -u +%H:%M:%S)] $*"; }
 
@@ -102,7 +100,7 @@ stage() {
   [ "$evid" = detector ] && ev=Detector
   local extra=()
   if grep -q '"net": (kind: Regressor' "$file"; then
-    if [ ! -f "$(ckpt "$r")" ] || { [ -z "${PRETRAIN_ROOT:-}" ] && [ ! -f "$OUT/pretrain/r$r/summary.json" ]; }; then
+    if ! pretrained "$r"; then
       log "no finished pretraining for run $r: run the pretrain step"
       return 1
     fi
@@ -192,7 +190,7 @@ optimize_mode() {
 fixed_mode() {
   local evid=$1 r
   for r in $(seq 1 "$RUNS"); do
-    if [ -z "${PRETRAIN_ROOT:-}" ] && [ ! -f "$OUT/pretrain/r$r/summary.json" ]; then continue; fi
+    pretrained "$r" || continue
     stage test "$evid" "$r" pretrained $P/evaluate.ron
     stage test "$evid" "$r" paper_all $P/paper_all.ron
   done
