@@ -76,7 +76,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 l += ((o - t) * (o - t)) as f64 / m as f64;
                 g.push(2.0 * (o - t) / m);
             }
-            net.apply_raw_gradients(fwd, g, &adam)?;
+            net.apply_raw_gradients(fwd, g, adam)?;
             l
         } else {
             net.supervised_step(&images, &targets, &w, &adam)?

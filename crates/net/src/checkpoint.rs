@@ -104,7 +104,8 @@ impl Regressor {
 
     /// [`Regressor::save`] plus the optimiser's state (both Adam moments of every parameter and
     /// the step count), so that [`Regressor::resume`] continues training exactly where it
-    /// stopped. Three times the size of a plain checkpoint.
+    /// stopped. Three times the size of a plain checkpoint. A network stepped with SGD since its
+    /// last reset is refused (the format records Adam's state, not SGD's velocity).
     pub fn save_resumable(&self, path: impl AsRef<Path>) -> Result<(), NetError> {
         self.write(path.as_ref(), true)
     }
@@ -133,6 +134,17 @@ impl Regressor {
         extra: &[(&str, &str)],
     ) -> Result<Vec<u8>, NetError> {
         let path = Path::new("<checkpoint in memory>");
+        if resumable && self.state == Some(crate::model::StateOf::Sgd) {
+            return Err(ck_err(
+                path,
+                format!(
+                    "a resumable checkpoint records Adam's state, but the {} steps since the last \
+                     reset were SGD steps (their velocity is not recorded): save without the \
+                     optimiser state, or reset_optimizer first",
+                    self.adam_step()
+                ),
+            ));
+        }
         let mut named: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         for (name, p) in self.params() {
             if resumable {
@@ -338,6 +350,7 @@ impl Regressor {
                 p.set_moments(m, v);
             }
             self.adam_step = step;
+            self.state = (step > 0).then_some(crate::model::StateOf::Adam);
         }
         for ((_, b), v) in self.buffers_mut().into_iter().zip(bufs) {
             *b = v;

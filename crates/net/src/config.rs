@@ -321,3 +321,142 @@ impl AdamConfig {
         }
     }
 }
+
+/// Plain or heavy-ball (momentum) gradient descent, as the paper adapts its network.
+///
+/// With velocity `u` (zero after [`crate::Regressor::reset_optimizer`]) each step is
+/// `u <- momentum * u + g; p <- p - lr * u`, PyTorch's `SGD(momentum, dampening = 0)`; with
+/// `momentum = 0` it is exactly `p <- p - lr * g` and the velocity is not touched. There is no
+/// bias correction or per-weight scaling, so the rate that works is much larger than Adam's
+/// (Adam's step is about `lr` whatever the gradient's size; SGD's is `lr * |g|`).
+///
+/// ```
+/// use mocap_net::SgdConfig;
+///
+/// let sgd = SgdConfig { lr: 0.5, momentum: 0.5 };
+/// let (mut p, mut u) = (vec![1.0f32, 2.0], vec![0.0f32; 2]);
+/// sgd.step(&mut p, &[1.0, -2.0], &mut u)?;
+/// assert_eq!((p.clone(), u.clone()), (vec![0.5, 3.0], vec![1.0, -2.0]));
+/// sgd.step(&mut p, &[1.0, -2.0], &mut u)?; // u = 0.5 u + g, p -= 0.5 u
+/// assert_eq!((p, u), (vec![-0.25, 4.5], vec![1.5, -3.0]));
+/// # Ok::<(), mocap_net::NetError>(())
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SgdConfig {
+    /// Learning rate.
+    pub lr: f32,
+    /// Weight of the previous velocity, in `[0, 1)`; 0 is plain gradient descent.
+    pub momentum: f32,
+}
+
+impl Default for SgdConfig {
+    /// Plain gradient descent at rate 0.01.
+    fn default() -> Self {
+        Self { lr: 1e-2, momentum: 0.0 }
+    }
+}
+
+impl SgdConfig {
+    /// Checks the settings; names the field that is wrong.
+    pub fn validate(&self) -> Result<(), NetError> {
+        if !(self.lr.is_finite() && self.lr >= 0.0) {
+            return Err(NetError::Config {
+                field: "sgd.lr",
+                message: format!("{} is not a finite rate >= 0", self.lr),
+            });
+        }
+        if !(self.momentum.is_finite() && (0.0..1.0).contains(&self.momentum)) {
+            return Err(NetError::Config {
+                field: "sgd.momentum",
+                message: format!(
+                    "{} is not in [0, 1) (0: plain gradient descent; 0.9 is usual)",
+                    self.momentum
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// One step of the flat parameters `p` against the gradient `g`, with the velocity
+    /// `velocity` (same length; zeros before the first step): the network's own update kernel,
+    /// for parameters that live outside a network (direct optimisation).
+    pub fn step(&self, p: &mut [f32], g: &[f32], velocity: &mut [f32]) -> Result<(), NetError> {
+        self.validate()?;
+        if g.len() != p.len() || velocity.len() != p.len() {
+            return Err(NetError::GradientLength {
+                got: if g.len() != p.len() { g.len() } else { velocity.len() },
+                expected: p.len(),
+            });
+        }
+        crate::kernels::sgd_update(crate::SimdLevel::active(), p, g, velocity, self);
+        Ok(())
+    }
+}
+
+/// The update rule of a step: [`AdamConfig`] or [`SgdConfig`]. The `apply_*` steps of
+/// [`crate::Regressor`] take anything that converts into it, so `&AdamConfig` works as before.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Optimizer {
+    /// Adam (PyTorch semantics).
+    Adam(AdamConfig),
+    /// Plain or heavy-ball gradient descent.
+    Sgd(SgdConfig),
+}
+
+impl Default for Optimizer {
+    fn default() -> Self {
+        Optimizer::Adam(AdamConfig::default())
+    }
+}
+
+impl Optimizer {
+    /// The learning rate.
+    pub fn lr(&self) -> f32 {
+        match self {
+            Optimizer::Adam(a) => a.lr,
+            Optimizer::Sgd(s) => s.lr,
+        }
+    }
+    /// The rule's name (`adam`, `sgd`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Optimizer::Adam(_) => "adam",
+            Optimizer::Sgd(_) => "sgd",
+        }
+    }
+    /// Checks the settings.
+    pub fn validate(&self) -> Result<(), NetError> {
+        match self {
+            Optimizer::Adam(a) => a.validate(),
+            Optimizer::Sgd(s) => s.validate(),
+        }
+    }
+}
+
+impl From<AdamConfig> for Optimizer {
+    fn from(a: AdamConfig) -> Self {
+        Optimizer::Adam(a)
+    }
+}
+impl From<&AdamConfig> for Optimizer {
+    fn from(a: &AdamConfig) -> Self {
+        Optimizer::Adam(*a)
+    }
+}
+impl From<SgdConfig> for Optimizer {
+    fn from(s: SgdConfig) -> Self {
+        Optimizer::Sgd(s)
+    }
+}
+impl From<&SgdConfig> for Optimizer {
+    fn from(s: &SgdConfig) -> Self {
+        Optimizer::Sgd(*s)
+    }
+}
+impl From<&Optimizer> for Optimizer {
+    fn from(o: &Optimizer) -> Self {
+        *o
+    }
+}

@@ -24,7 +24,9 @@
 //!
 //! Steps: [`Regressor::supervised_step`] (targets, weighted squared error, Adam);
 //! [`Regressor::forward_train`] + [`Regressor::apply_gradients`] for gradients that arrive from
-//! outside (d loss / d prediction per sample, injected as the upstream gradient of the output);
+//! outside (d loss / d prediction per sample, injected as the upstream gradient of the output),
+//! updated with Adam ([`AdamConfig`]) or plain / heavy-ball gradient descent ([`SgdConfig`]),
+//! as an [`Optimizer`];
 //! [`Regressor::infer`] with frozen weights. [`BnMode`] chooses batch or frozen running
 //! statistics. Checkpoints are safetensors ([`Regressor::save`], [`Regressor::load`]);
 //! [`Regressor::save_resumable`] adds Adam's state, which [`Regressor::resume`] restores so
@@ -69,7 +71,8 @@ mod timing;
 
 pub use checkpoint::{read_config, read_metadata};
 pub use config::{
-    AdamConfig, AngleForm, BnMode, InputSpec, NetConfig, OutputScaling, PoseForm, Preset,
+    AdamConfig, AngleForm, BnMode, InputSpec, NetConfig, Optimizer, OutputScaling, PoseForm,
+    Preset, SgdConfig,
 };
 pub use error::NetError;
 pub use head::{Prediction, PredictionGrad, SupervisionWeights, BODY_POSE_DIM, NUM_BETAS};

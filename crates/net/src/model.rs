@@ -9,7 +9,7 @@ use dfdx::tensor::{Cpu, OwnedTape, PutTape, TensorFromVec};
 use dfdx::tensor_ops::{Backward, ReshapeTo, SumTo};
 use rayon::prelude::*;
 
-use crate::config::{AdamConfig, BnMode, NetConfig};
+use crate::config::{AdamConfig, BnMode, NetConfig, Optimizer};
 use crate::head::{self, Prediction, PredictionGrad, SupervisionWeights};
 use crate::kernels::on_pool;
 use crate::layers::{build_backbone, dfdx_err, Backbone, Ctx, Norm};
@@ -28,7 +28,19 @@ pub struct Regressor {
     dev: Cpu,
     pool: Arc<Pool>,
     pub(crate) adam_step: u64,
+    /// The rule whose state the moments and step count hold (`None`: no step since the last
+    /// reset).
+    pub(crate) state: Option<StateOf>,
     id: u64,
+}
+
+/// The update rule an optimiser state belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum StateOf {
+    /// Adam's moments and step count (what resumable checkpoints record).
+    Adam,
+    /// SGD's velocity (in the first-moment buffers) and step count.
+    Sgd,
 }
 
 impl std::fmt::Debug for Regressor {
@@ -80,6 +92,7 @@ impl Regressor {
             dev,
             pool: Arc::new(Pool::default()),
             adam_step: 0,
+            state: None,
             id: NEXT_ID.fetch_add(1, Ordering::Relaxed),
         })
     }
@@ -99,17 +112,29 @@ impl Regressor {
         self.params().iter().map(|(_, p)| p.values().len()).sum()
     }
 
-    /// Adam steps taken so far.
+    /// Optimiser steps taken since the last [`Regressor::reset_optimizer`] (Adam's `t`; SGD
+    /// steps count too).
     pub fn adam_step(&self) -> u64 {
         self.adam_step
     }
 
-    /// Clears the Adam moments and step count (e.g. before adapting to a new sequence).
+    /// The update rule of the steps taken since the last reset (`"adam"`, `"sgd"`), `None`
+    /// before the first.
+    pub fn optimizer_state(&self) -> Option<&'static str> {
+        self.state.map(|s| match s {
+            StateOf::Adam => "adam",
+            StateOf::Sgd => "sgd",
+        })
+    }
+
+    /// Clears the optimiser state (Adam moments or SGD velocity) and step count (e.g. before
+    /// adapting to a new sequence). Needed before switching between Adam and SGD.
     pub fn reset_optimizer(&mut self) {
         for (_, p) in self.params_mut() {
             p.reset_moments();
         }
         self.adam_step = 0;
+        self.state = None;
     }
 
     pub(crate) fn params(&self) -> Vec<(String, &dyn ParamDyn)> {
@@ -296,15 +321,18 @@ impl Regressor {
         Ok(())
     }
 
-    /// Updates the weights with Adam from `d loss / d prediction` per sample (the external
-    /// gradient from the geometry chain). Non-finite gradients are refused before any change.
+    /// Updates the weights from `d loss / d prediction` per sample (the external gradient from
+    /// the geometry chain) with `optimizer`: an [`AdamConfig`], an [`crate::SgdConfig`] or an
+    /// [`Optimizer`]. Non-finite gradients, bad settings and a switch of update rule without
+    /// [`Regressor::reset_optimizer`] are refused before any change.
     pub fn apply_gradients(
         &mut self,
         fwd: TrainForward,
         grads: &[PredictionGrad],
-        adam: &AdamConfig,
+        optimizer: impl Into<Optimizer>,
     ) -> Result<(), NetError> {
-        adam.validate()?;
+        let optimizer = optimizer.into();
+        optimizer.validate()?;
         let n = self.num_raw_outputs();
         if grads.len() != fwd.predictions.len() {
             return Err(NetError::GradientLength {
@@ -327,7 +355,7 @@ impl Regressor {
                 &mut d_raw[i * n..(i + 1) * n],
             );
         }
-        self.apply_raw_gradients(fwd, d_raw, adam)
+        self.apply_raw_gradients(fwd, d_raw, optimizer)
     }
 
     /// Like [`Regressor::apply_gradients`] with `d loss / d raw outputs` given directly
@@ -336,17 +364,39 @@ impl Regressor {
         &mut self,
         fwd: TrainForward,
         d_raw: Vec<f32>,
-        adam: &AdamConfig,
+        optimizer: impl Into<Optimizer>,
     ) -> Result<(), NetError> {
-        adam.validate()?;
+        let optimizer = optimizer.into();
+        optimizer.validate()?;
         if let Some(i) = d_raw.iter().position(|v| !v.is_finite()) {
             return Err(NetError::NonFinite { what: format!("upstream gradient {i}") });
         }
+        let kind = match optimizer {
+            Optimizer::Adam(_) => StateOf::Adam,
+            Optimizer::Sgd(_) => StateOf::Sgd,
+        };
+        if let Some(held) = self.state.filter(|s| *s != kind) {
+            return Err(NetError::Config {
+                field: "optimizer",
+                message: format!(
+                    "the optimiser state holds {} {held:?} steps; call reset_optimizer before \
+                     stepping with {}",
+                    self.adam_step,
+                    optimizer.name()
+                ),
+            });
+        }
         self.raw_gradients(fwd, d_raw)?;
         self.adam_step += 1;
+        self.state = Some(kind);
         let t = self.adam_step;
         let mut params = self.params_mut();
-        on_pool(|| params.iter_mut().for_each(|(_, p)| p.adam(adam, t)));
+        on_pool(|| {
+            params.iter_mut().for_each(|(_, p)| match &optimizer {
+                Optimizer::Adam(a) => p.adam(a, t),
+                Optimizer::Sgd(s) => p.sgd(s),
+            })
+        });
         Ok(())
     }
 

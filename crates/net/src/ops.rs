@@ -117,7 +117,7 @@ impl GradBuf {
 
 /// One trainable parameter: its shape (compile-time where the preset fixes it), a shared
 /// snapshot of its values that the kernels and backward closures read, its gradient buffer and
-/// Adam moments. Parameter gradients bypass dfdx's `Gradients` (which would allocate and zero
+/// optimiser state (Adam's two moments, or SGD's velocity in the first-moment buffer). Parameter gradients bypass dfdx's `Gradients` (which would allocate and zero
 /// 190 MB per `paper` step); activations' gradients go through the tape as usual.
 #[derive(Debug)]
 pub(crate) struct Param<S: Shape> {
@@ -127,7 +127,8 @@ pub(crate) struct Param<S: Shape> {
     pub value: Arc<Vec<f32>>,
     /// Gradient, written by backward closures.
     pub grad: Arc<Mutex<GradBuf>>,
-    /// Adam first moment.
+    /// Adam first moment, or SGD's velocity (one optimiser per run of steps: see
+    /// `Regressor::state`).
     pub m: Vec<f32>,
     /// Adam second moment.
     pub v: Vec<f32>,
@@ -178,6 +179,9 @@ pub(crate) trait ParamDyn: Send + Sync {
     /// One Adam step with the current gradient (zeros when none was recorded), which it
     /// consumes (marks stale).
     fn adam(&mut self, cfg: &crate::AdamConfig, t: u64);
+    /// One SGD step with the current gradient (zeros when none was recorded), the velocity in
+    /// the first-moment buffer; consumes the gradient like [`ParamDyn::adam`].
+    fn sgd(&mut self, cfg: &crate::SgdConfig);
 }
 
 impl<S: Shape> ParamDyn for Param<S> {
@@ -228,6 +232,13 @@ impl<S: Shape> ParamDyn for Param<S> {
             cfg.weight_decay,
             t,
         );
+        g.valid = false;
+    }
+    fn sgd(&mut self, cfg: &crate::SgdConfig) {
+        let mut g = lock(&self.grad);
+        let g = &mut *g;
+        let value = Arc::make_mut(&mut self.value);
+        kernels::sgd_update(SimdLevel::active(), value, g.zeroed_if_stale(), &mut self.m, cfg);
         g.valid = false;
     }
 }

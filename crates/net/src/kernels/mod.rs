@@ -9,7 +9,7 @@
 //! - `gemm`: the packing GEMM (`gemm-f32`'s kernels, per level) and its split variants;
 //! - `conv`: convolution geometry, im2col / col2im, forward and backward products;
 //! - `bn`: batch statistics and the fused BatchNorm + LeakyReLU passes;
-//! - `dense`: the fully connected layer; `adam`: the optimiser update.
+//! - `dense`: the fully connected layer; `adam` and `sgd`: the optimiser updates.
 
 mod adam;
 pub(crate) mod bn;
@@ -18,6 +18,7 @@ pub(crate) mod dense;
 pub(crate) mod gemm;
 #[cfg(test)]
 pub(crate) mod reference;
+mod sgd;
 #[cfg(test)]
 mod tests;
 
@@ -29,6 +30,7 @@ pub(crate) use conv::{conv_backward, conv_forward, ConvGeom};
 #[cfg(test)]
 pub(crate) use dense::DENSE_STREAMING_MAX_BATCH;
 pub(crate) use dense::{dense_backward, dense_forward};
+pub(crate) use sgd::sgd_update;
 
 /// Number of threads GEMM and the chunked loops use.
 pub(crate) fn threads() -> usize {

@@ -5,7 +5,7 @@ use super::bn::{batch_stats, bn_lrelu_backward, bn_lrelu_forward, bn_lrelu_inpla
 use super::conv::{col2im_add, conv_backward, conv_dw, conv_forward, im2col, DW_SPLIT_MIN_ROWS};
 use super::dense::{dense_backward, dense_forward};
 use super::gemm::{gemm_f32, gemm_split_k, gemm_split_n};
-use super::{adam_update, reference, ConvGeom};
+use super::{adam_update, reference, sgd_update, ConvGeom};
 use crate::simd::SimdLevel;
 
 fn levels() -> Vec<SimdLevel> {
@@ -363,6 +363,38 @@ fn dense_and_adam_match_reference_at_every_level() {
         match &first {
             None => first = Some(p),
             Some(f) => assert_eq!(f, &p, "{l}: Adam bits differ"),
+        }
+    }
+}
+
+#[test]
+fn sgd_matches_its_rule_at_every_level_with_the_same_bits() {
+    // Three chunks and a remainder, so the parallel split and the vector tails are covered.
+    let n = 3 * 8192 + 37;
+    let (p0, g1, g2) = (noise(n, 41), noise(n, 42), noise(n, 43));
+    let mut first: Option<(Vec<f32>, Vec<f32>)> = None;
+    for l in levels() {
+        // Momentum 0: p - lr g exactly, the velocity untouched.
+        let plain = crate::SgdConfig { lr: 0.3, momentum: 0.0 };
+        let (mut p, mut u) = (p0.clone(), vec![7.0f32; n]);
+        sgd_update(l, &mut p, &g1, &mut u, &plain);
+        for i in 0..n {
+            assert_eq!(p[i], p0[i] - 0.3 * g1[i], "{l} [{i}]");
+        }
+        assert!(u.iter().all(|v| *v == 7.0), "{l}: momentum 0 wrote the velocity");
+        // Momentum: u1 = g1, u2 = mu u1 + g2; p2 = p0 - lr u1 - lr u2, each rounded in f32.
+        let heavy = crate::SgdConfig { lr: 0.3, momentum: 0.9 };
+        let (mut p, mut u) = (p0.clone(), vec![0.0f32; n]);
+        sgd_update(l, &mut p, &g1, &mut u, &heavy);
+        sgd_update(l, &mut p, &g2, &mut u, &heavy);
+        for i in 0..n {
+            let u2 = 0.9 * g1[i] + g2[i];
+            assert_eq!(u[i], u2, "{l} velocity [{i}]");
+            assert_eq!(p[i], (p0[i] - 0.3 * g1[i]) - 0.3 * u2, "{l} [{i}]");
+        }
+        match &first {
+            None => first = Some((p, u)),
+            Some(f) => assert_eq!(f, &(p, u), "{l}: SGD bits differ"),
         }
     }
 }

@@ -157,7 +157,7 @@ fn frozen_bn_uses_running_statistics_and_matches_inference() {
     let one = &imgs[..net.config().input.sample_len()];
     let fwd = net.forward_train(one, BnMode::Frozen).unwrap();
     let g = vec![0.1f32; net.num_raw_outputs()];
-    net.apply_raw_gradients(fwd, g, &AdamConfig::default()).unwrap();
+    net.apply_raw_gradients(fwd, g, AdamConfig::default()).unwrap();
     match net.forward_train(one, BnMode::BatchStats) {
         Err(NetError::BatchNormSingleValue { layer, batch, .. }) => {
             assert_eq!(batch, 1);
@@ -177,7 +177,7 @@ fn external_gradient_step_moves_outputs_downhill() {
         let fwd = net.forward_train(&imgs, BnMode::Frozen).unwrap();
         let grads: Vec<PredictionGrad> =
             fwd.predictions().iter().map(|_| Prediction::zeros(1.0)).collect();
-        net.apply_gradients(fwd, &grads, &AdamConfig { lr: 1e-3, ..Default::default() }).unwrap();
+        net.apply_gradients(fwd, &grads, AdamConfig { lr: 1e-3, ..Default::default() }).unwrap();
     }
     let after: f32 = net.infer(&imgs).unwrap().iter().map(|p| p.focal).sum();
     assert!(after < before, "{before} -> {after}");
@@ -223,27 +223,164 @@ fn errors_are_reported() {
     let f = other.forward_train(&imgs, BnMode::BatchStats).unwrap();
     let g = vec![0.0; 2 * net.num_raw_outputs()];
     assert!(matches!(
-        net.apply_raw_gradients(f, g.clone(), &AdamConfig::default()),
+        net.apply_raw_gradients(f, g.clone(), AdamConfig::default()),
         Err(NetError::ForeignForward)
     ));
     let f = net.forward_train(&imgs, BnMode::BatchStats).unwrap();
     assert!(matches!(
-        net.apply_raw_gradients(f, vec![0.0; 3], &AdamConfig::default()),
+        net.apply_raw_gradients(f, vec![0.0; 3], AdamConfig::default()),
         Err(NetError::GradientLength { got: 3, .. })
     ));
     let f = net.forward_train(&imgs, BnMode::BatchStats).unwrap();
     let mut gn = g.clone();
     gn[1] = f32::INFINITY;
     assert!(matches!(
-        net.apply_raw_gradients(f, gn, &AdamConfig::default()),
+        net.apply_raw_gradients(f, gn, AdamConfig::default()),
         Err(NetError::NonFinite { .. })
     ));
     let f = net.forward_train(&imgs, BnMode::BatchStats).unwrap();
     let bad_adam = AdamConfig { lr: f32::NAN, ..Default::default() };
-    assert!(matches!(net.apply_raw_gradients(f, g, &bad_adam), Err(NetError::Config { .. })));
+    assert!(matches!(net.apply_raw_gradients(f, g, bad_adam), Err(NetError::Config { .. })));
     let mut cfg = *net.config();
     cfg.input.size = 100;
     assert!(matches!(Regressor::new(cfg), Err(NetError::Config { field: "input.size", .. })));
     assert!("huge".parse::<Preset>().is_err());
     assert_eq!("light".parse::<Preset>().unwrap(), Preset::Light);
+}
+
+/// Upstream gradients for `b` samples of `net` (seeded, both signs).
+fn upstream(net: &Regressor, b: usize, seed: u64) -> Vec<f32> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    (0..b * net.num_raw_outputs()).map(|_| rng.gen_range(-1.0f32..1.0)).collect()
+}
+
+/// Values and the gradient the net computes for `d_raw` (frozen statistics, so the forward is a
+/// function of the weights alone), per parameter.
+fn values_and_grads(net: &mut Regressor, imgs: &[f32], d_raw: &[f32]) -> Vec<(Vec<f32>, Vec<f32>)> {
+    let fwd = net.forward_train(imgs, BnMode::Frozen).unwrap();
+    net.raw_gradients(fwd, d_raw.to_vec()).unwrap();
+    net.params().iter().map(|(_, p)| (p.values().to_vec(), p.grad())).collect()
+}
+
+fn values(net: &Regressor) -> Vec<Vec<f32>> {
+    net.params().iter().map(|(_, p)| p.values().to_vec()).collect()
+}
+
+#[test]
+fn sgd_without_momentum_moves_every_weight_by_minus_lr_times_its_gradient() {
+    let mut net = tiny(21);
+    let imgs = images(&net, 2, 22);
+    let d_raw = upstream(&net, 2, 23);
+    let before = values_and_grads(&mut net, &imgs, &d_raw);
+    // A large rate, so that even the early layers' small gradients move their weights by more
+    // than a rounding step (the check below is then not met by weights that stay put).
+    let sgd = crate::SgdConfig { lr: 0.75, momentum: 0.0 };
+    let fwd = net.forward_train(&imgs, BnMode::Frozen).unwrap();
+    net.apply_raw_gradients(fwd, d_raw, sgd).unwrap();
+    assert_eq!((net.adam_step(), net.optimizer_state()), (1, Some("sgd")));
+    let (mut moved, mut total) = (0, 0);
+    for (((name, _), (p0, g)), p1) in net.params().iter().zip(&before).zip(values(&net)) {
+        assert!(g.iter().any(|v| *v != 0.0), "{name}: no gradient reached it");
+        for i in 0..p0.len() {
+            assert_eq!(p1[i], p0[i] - 0.75 * g[i], "{name}[{i}]");
+            if g[i] != 0.0 {
+                moved += usize::from(p1[i] != p0[i]);
+                total += 1;
+            }
+        }
+    }
+    // (The last blocks' 5x5 kernels see 2 x 2 maps: their outer taps get no gradient.)
+    assert!(moved * 20 > total * 19, "only {moved} of {total} weights with a gradient moved");
+}
+
+#[test]
+fn sgd_momentum_accumulates_the_velocity_and_reset_clears_it() {
+    let mut net = tiny(31);
+    let imgs = images(&net, 2, 32);
+    let heavy = crate::SgdConfig { lr: 0.02, momentum: 0.9 };
+    let step = |net: &mut Regressor, seed: u64| {
+        let d_raw = upstream(net, 2, seed);
+        let before = values_and_grads(net, &imgs, &d_raw);
+        let fwd = net.forward_train(&imgs, BnMode::Frozen).unwrap();
+        net.apply_raw_gradients(fwd, d_raw, heavy).unwrap();
+        before
+    };
+    // Step 1 from a zero velocity: u1 = g1. Step 2: u2 = 0.9 u1 + g2, p2 = p1 - lr u2.
+    let s1 = step(&mut net, 33);
+    let s2 = step(&mut net, 34);
+    for (((name, _), (_, g1)), ((p1, g2), p2)) in
+        net.params().iter().zip(&s1).zip(s2.iter().zip(values(&net)))
+    {
+        for i in 0..p1.len() {
+            let u2 = 0.9 * g1[i] + g2[i];
+            assert_eq!(p2[i], p1[i] - 0.02 * u2, "{name}[{i}]");
+        }
+    }
+    // After a reset the velocity is zero again: the next step is -lr g.
+    net.reset_optimizer();
+    let s3 = step(&mut net, 35);
+    for (((name, _), (p0, g)), p1) in net.params().iter().zip(&s3).zip(values(&net)) {
+        for i in 0..p0.len() {
+            assert_eq!(p1[i], p0[i] - 0.02 * g[i], "{name}[{i}]");
+        }
+    }
+}
+
+#[test]
+fn switching_update_rule_needs_a_reset_and_sgd_state_is_not_saved_as_adam() {
+    let mut net = tiny(41);
+    let imgs = images(&net, 2, 42);
+    let g = upstream(&net, 2, 43);
+    let fwd = net.forward_train(&imgs, BnMode::Frozen).unwrap();
+    net.apply_raw_gradients(fwd, g.clone(), crate::SgdConfig::default()).unwrap();
+    let held = values(&net);
+    let fwd = net.forward_train(&imgs, BnMode::Frozen).unwrap();
+    match net.apply_raw_gradients(fwd, g.clone(), AdamConfig::default()) {
+        Err(NetError::Config { field: "optimizer", message }) => {
+            assert!(message.contains("reset_optimizer"), "{message}")
+        }
+        other => panic!("expected an optimizer error, got {other:?}"),
+    }
+    assert_eq!(values(&net), held, "a refused step changed the weights");
+    match net.checkpoint_bytes(true, &[]) {
+        Err(NetError::Checkpoint { message, .. }) => assert!(message.contains("SGD"), "{message}"),
+        other => panic!("expected a refusal, got {:?}", other.map(|b| b.len())),
+    }
+    assert!(net.checkpoint_bytes(false, &[]).is_ok());
+    net.reset_optimizer();
+    assert_eq!(net.optimizer_state(), None);
+    let fwd = net.forward_train(&imgs, BnMode::Frozen).unwrap();
+    net.apply_raw_gradients(fwd, g, AdamConfig::default()).unwrap();
+    assert_eq!(net.optimizer_state(), Some("adam"));
+    assert!(net.checkpoint_bytes(true, &[]).is_ok());
+}
+
+#[test]
+fn sgd_settings_are_checked_by_field() {
+    let field = |s: crate::SgdConfig| match s.validate() {
+        Err(NetError::Config { field, .. }) => Some(field),
+        _ => None,
+    };
+    for m in [-0.1, 1.0, 1.5, f32::NAN, f32::INFINITY] {
+        assert_eq!(field(crate::SgdConfig { lr: 0.1, momentum: m }), Some("sgd.momentum"), "{m}");
+    }
+    for lr in [-1.0, f32::NAN, f32::INFINITY] {
+        assert_eq!(field(crate::SgdConfig { lr, momentum: 0.0 }), Some("sgd.lr"), "{lr}");
+    }
+    assert_eq!(field(crate::SgdConfig { lr: 0.1, momentum: 0.99 }), None);
+    let mut net = tiny(0);
+    let imgs = images(&net, 2, 1);
+    let fwd = net.forward_train(&imgs, BnMode::Frozen).unwrap();
+    let bad = crate::SgdConfig { lr: 0.1, momentum: 1.0 };
+    let g = upstream(&net, 2, 2);
+    assert!(matches!(
+        net.apply_raw_gradients(fwd, g, bad),
+        Err(NetError::Config { field: "sgd.momentum", .. })
+    ));
+    assert_eq!(net.adam_step(), 0);
+    let (mut p, mut u) = (vec![0.0f32; 3], vec![0.0f32; 2]);
+    assert!(matches!(
+        crate::SgdConfig::default().step(&mut p, &[1.0; 3], &mut u),
+        Err(NetError::GradientLength { got: 2, expected: 3 })
+    ));
 }
