@@ -19,14 +19,14 @@ use crate::folder::{clean_temporaries, remove_stale_outputs, FolderLock, RUN_SUB
 use crate::metrics::{markdown_table, MethodMetrics};
 use crate::nodes::{FrameId, Mode, SinkState, Step};
 use crate::sample::{Sample, SequenceSamples};
-use crate::schema::{cosine_learning_rate, BatchNormMode, Schedule};
+use crate::schema::{cosine_learning_rate, BatchNormMode, OptimizerSetting, Schedule};
 use crate::sources::SourceOptions;
 pub use crate::writers::Curve;
 use crate::writers::{plot, write_atomic, write_json};
 use crate::Pipeline;
 use indicatif::{ProgressBar, ProgressStyle};
 use mocap_data::rng::Rng;
-use mocap_net::{AdamConfig, BnMode};
+use mocap_net::{AdamConfig, BnMode, Optimizer};
 use mocap_smpl::BodyModel;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;
@@ -267,7 +267,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 "a Train schedule takes exactly one of `epochs` and `steps`".into(),
             ))
         }
-        Schedule::Adapt { iterations, learning_rate, pairs_per_batch, batchnorm } => {
+        Schedule::Adapt { iterations, learning_rate, pairs_per_batch, batchnorm, optimizer } => {
             let bn = match batchnorm {
                 BatchNormMode::Frozen => BnMode::Frozen,
                 BatchNormMode::Batch => BnMode::BatchStats,
@@ -275,6 +275,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             let fit = Fit {
                 iterations: *iterations,
                 learning_rate: *learning_rate,
+                optimizer: *optimizer,
                 mode: Mode::Adapt,
                 bn,
                 pairs_per_batch: Some(*pairs_per_batch),
@@ -286,10 +287,11 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             pb.finish_and_clear();
             "Adapt"
         }
-        Schedule::Optimize { iterations, learning_rate } => {
+        Schedule::Optimize { iterations, learning_rate, optimizer } => {
             let fit = Fit {
                 iterations: *iterations,
                 learning_rate: *learning_rate,
+                optimizer: *optimizer,
                 mode: Mode::Optimize,
                 bn: BnMode::Frozen,
                 pairs_per_batch: None,
@@ -328,6 +330,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
 struct Fit {
     iterations: usize,
     learning_rate: f32,
+    optimizer: OptimizerSetting,
     mode: Mode,
     bn: BnMode,
     /// Adapt: random frame pairs per step; Optimize (`None`): every frame.
@@ -432,7 +435,7 @@ impl Run<'_> {
             frames: &frame_ids,
             pairs: &[],
             mode: Mode::Train,
-            adam: AdamConfig { lr, ..AdamConfig::default() },
+            optimizer: Optimizer::Adam(AdamConfig { lr, ..AdamConfig::default() }),
             bn: BnMode::BatchStats,
             model: &self.model,
             sinks: &mut self.sinks,
@@ -459,7 +462,7 @@ impl Run<'_> {
         let seed = self.sequence_seed(seq.index);
         self.graph.begin_sequence(seed)?;
         let mut rng = Rng::new(seed);
-        let adam = AdamConfig { lr: fit.learning_rate, ..AdamConfig::default() };
+        let optimizer = fit.optimizer.with_rate(fit.learning_rate);
         let t_max = seq.frames.len().saturating_sub(1).max(1);
         let all_pairs: Vec<(usize, usize)> =
             (0..seq.frames.len().saturating_sub(1)).map(|t| (t, t + 1)).collect();
@@ -484,7 +487,7 @@ impl Run<'_> {
                 frames: &frame_ids,
                 pairs: &pairs,
                 mode: fit.mode,
-                adam,
+                optimizer,
                 bn: fit.bn,
                 model: &self.model,
                 sinks: &mut self.sinks,
@@ -520,7 +523,7 @@ impl Run<'_> {
                 frames: &frame_ids,
                 pairs: &pairs,
                 mode: Mode::Evaluate,
-                adam: AdamConfig::default(),
+                optimizer: Optimizer::default(),
                 bn: BnMode::Frozen,
                 model: &self.model,
                 sinks: &mut self.sinks,
@@ -544,7 +547,7 @@ impl Run<'_> {
                 frames: &frame_ids,
                 pairs: &pairs,
                 mode: Mode::Evaluate,
-                adam: AdamConfig::default(),
+                optimizer: Optimizer::default(),
                 bn: BnMode::Frozen,
                 model: &self.model,
                 sinks: &mut self.sinks,

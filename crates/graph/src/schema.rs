@@ -142,27 +142,80 @@ pub enum Schedule {
         #[serde(default)]
         keep_checkpoints: bool,
     },
-    /// Test-time self-supervised adaptation of the regressor, per sequence.
+    /// Test-time self-supervised adaptation of the regressor, per sequence: the network
+    /// restarts from its initial weights and a fresh optimiser state on every sequence.
     Adapt {
         /// Steps per sequence.
         iterations: usize,
-        /// Adam learning rate.
+        /// Learning rate of the `optimizer`.
         learning_rate: f32,
         /// Consecutive frame pairs per step.
         pairs_per_batch: usize,
         /// BatchNorm behaviour.
         #[serde(default)]
         batchnorm: BatchNormMode,
+        /// Update rule: `Adam` (default) or `Sgd(momentum: 0.0)`, the paper's plain gradient
+        /// descent (see [`OptimizerSetting`]).
+        #[serde(default)]
+        optimizer: OptimizerSetting,
     },
     /// Direct optimisation of free parameters with the same losses.
     Optimize {
         /// Steps per sequence.
         iterations: usize,
-        /// Adam learning rate.
+        /// Learning rate of the `optimizer`.
         learning_rate: f32,
+        /// Update rule: `Adam` (default) or `Sgd(momentum: ..)` (see [`OptimizerSetting`]).
+        #[serde(default)]
+        optimizer: OptimizerSetting,
     },
     /// Forward only: metrics and writers.
     Evaluate,
+}
+
+/// The update rule of an Adapt or Optimize schedule (its rate is the schedule's
+/// `learning_rate`). Pretraining (Train) always uses Adam.
+///
+/// - `Adam`: PyTorch's Adam with its default betas (0.9, 0.999) and eps 1e-8
+///   ([`mocap_net::AdamConfig`]); each weight moves by about `learning_rate` per step whatever
+///   the gradient's size.
+/// - `Sgd(momentum: m)`: gradient descent ([`mocap_net::SgdConfig`]): with `m = 0`, the paper's
+///   plain `p <- p - learning_rate * g`; with `0 < m < 1`, heavy-ball momentum
+///   `u <- m u + g; p <- p - learning_rate * u` (velocity zero at the start of each sequence).
+///   A weight moves by `learning_rate * |g|`, so the rate that works is far larger than Adam's.
+///
+/// ```
+/// use mocap_graph::schema::OptimizerSetting;
+/// let sgd: OptimizerSetting = ron::from_str("Sgd(momentum: 0.9)").unwrap();
+/// assert_eq!(sgd.with_rate(0.5).lr(), 0.5);
+/// assert_eq!(OptimizerSetting::default(), OptimizerSetting::Adam);
+/// ```
+#[derive(Debug, Clone, Copy, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub enum OptimizerSetting {
+    /// Adam (the default).
+    #[default]
+    Adam,
+    /// Plain (`momentum: 0.0`) or heavy-ball gradient descent.
+    Sgd {
+        /// Weight of the previous velocity, in `[0, 1)`.
+        momentum: f32,
+    },
+}
+
+impl OptimizerSetting {
+    /// The network crate's optimiser with learning rate `lr` (Adam's other settings at their
+    /// defaults).
+    pub fn with_rate(self, lr: f32) -> mocap_net::Optimizer {
+        match self {
+            OptimizerSetting::Adam => {
+                mocap_net::Optimizer::Adam(mocap_net::AdamConfig { lr, ..Default::default() })
+            }
+            OptimizerSetting::Sgd { momentum } => {
+                mocap_net::Optimizer::Sgd(mocap_net::SgdConfig { lr, momentum })
+            }
+        }
+    }
 }
 
 /// The learning rate of step `step` (0-based) of `total` under a half-cosine decay from `start`

@@ -425,6 +425,38 @@ impl Checker<'_> {
         Ok(())
     }
 
+    /// An Adapt or Optimize schedule's `optimizer` (the schedule at `at`), checked by the
+    /// network crate's own rule; the error points at the offending setting.
+    fn optimizer(
+        &self,
+        at: Option<usize>,
+        setting: crate::schema::OptimizerSetting,
+        learning_rate: f32,
+    ) -> Result<(), PipelineError> {
+        let Err(e) = setting.with_rate(learning_rate).validate() else { return Ok(()) };
+        let opt = self.src.find_field(at.unwrap_or(0), "optimizer").or(at);
+        let (field, message) = match e {
+            mocap_net::NetError::Config { field, message } => {
+                (field.strip_prefix("sgd.").unwrap_or(field), message)
+            }
+            other => ("optimizer", other.to_string()),
+        };
+        let field = if field == "lr" { "learning_rate" } else { field };
+        let here = match field {
+            "momentum" => self.src.find_field(opt.unwrap_or(0), "momentum").or(opt),
+            _ => opt,
+        };
+        Err(self.error(
+            here,
+            format!("schedule `optimizer` {setting:?}: `{field}`: {message}"),
+            Some(
+                "`optimizer` is `Adam` (the default) or `Sgd(momentum: m)` with 0 <= m < 1 \
+                 (0 is the paper's plain gradient descent)"
+                    .into(),
+            ),
+        ))
+    }
+
     fn schedule(&self) -> Result<(), PipelineError> {
         let kinds: Vec<&NodeKind> = self.spec.nodes.values().map(|n| &n.kind).collect();
         let has = |f: fn(&NodeKind) -> bool| kinds.iter().any(|k| f(k));
@@ -511,11 +543,12 @@ impl Checker<'_> {
                     return fail("a Train schedule needs a Regressor and at least one loss", "add a ParameterSupervision node fed by the regressor's params and the source's gt");
                 }
             }
-            Schedule::Adapt { learning_rate, pairs_per_batch, .. } => {
+            Schedule::Adapt { learning_rate, pairs_per_batch, optimizer, .. } => {
                 positive_usize("pairs_per_batch", *pairs_per_batch)
                     .map_err(|p| self.error(at, p, None))?;
                 positive_f32("learning_rate", *learning_rate)
                     .map_err(|p| self.error(at, p, None))?;
+                self.optimizer(at, *optimizer, *learning_rate)?;
                 if !has(|k| k.role() == Role::Predictor(Trainable::Network))
                     || !has(NodeKind::is_loss)
                 {
@@ -525,9 +558,10 @@ impl Checker<'_> {
                     );
                 }
             }
-            Schedule::Optimize { learning_rate, .. } => {
+            Schedule::Optimize { learning_rate, optimizer, .. } => {
                 positive_f32("learning_rate", *learning_rate)
                     .map_err(|p| self.error(at, p, None))?;
+                self.optimizer(at, *optimizer, *learning_rate)?;
                 if !has(|k| k.role() == Role::Predictor(Trainable::Free)) || !has(NodeKind::is_loss)
                 {
                     return fail(

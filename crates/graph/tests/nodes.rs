@@ -19,7 +19,7 @@ use mocap_graph::registry::{BuildContext, Built, NodeDef};
 use mocap_graph::sample::{Params, SequenceSamples};
 use mocap_graph::sources::SourceOptions;
 use mocap_graph::GraphError;
-use mocap_net::AdamConfig;
+use mocap_net::{AdamConfig, Optimizer, SgdConfig};
 use mocap_smpl::BodyModel;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -92,7 +92,7 @@ struct Run {
     frames: Vec<FrameId>,
     pairs: Vec<(usize, usize)>,
     mode: Mode,
-    adam: AdamConfig,
+    optimizer: Optimizer,
 }
 
 impl Run {
@@ -100,7 +100,8 @@ impl Run {
         let frames = frames();
         let pairs = (0..frames.len() - 1).map(|t| (t, t + 1)).collect();
         let sinks = SinkState { out: out.to_path_buf(), ..Default::default() };
-        Self { sinks, frames, pairs, mode, adam: AdamConfig { lr: 0.01, ..Default::default() } }
+        let optimizer = Optimizer::Adam(AdamConfig { lr: 0.01, ..Default::default() });
+        Self { sinks, frames, pairs, mode, optimizer }
     }
 
     fn step(&mut self) -> Step<'_> {
@@ -108,7 +109,7 @@ impl Run {
             frames: &self.frames,
             pairs: &self.pairs,
             mode: self.mode,
-            adam: self.adam,
+            optimizer: self.optimizer,
             bn: mocap_net::BnMode::Frozen,
             model: model(),
             sinks: &mut self.sinks,
@@ -303,7 +304,7 @@ fn the_regressor_predicts_per_crop_and_learns_from_a_gradient() {
     assert_eq!(before.len(), 3);
     // An adaptation step with d loss / d focal = 1 lowers every predicted focal length.
     let mut adapt = Run::new(Mode::Adapt, &out);
-    adapt.adam.lr = 1e-2;
+    adapt.optimizer = Optimizer::Adam(AdamConfig { lr: 1e-2, ..Default::default() });
     adapt.forward(n.as_mut(), &inputs).unwrap();
     let g: Vec<Params> = (0..3).map(|_| Params { focal: 1.0, ..Params::zeros(0.0) }).collect();
     adapt.backward(n.as_mut(), &inputs, [("params", Grad::Params(g))].into_iter().collect());
@@ -366,6 +367,20 @@ fn free_parameters_start_as_configured_and_descend_only_when_optimising() {
         "{}",
         p1[0].pose[0]
     );
+    // SGD with momentum: the first step moves pose[0] by -lr g, the second by -lr (m g + g).
+    let mut sgd = Run::new(Mode::Optimize, &out);
+    sgd.optimizer = Optimizer::Sgd(SgdConfig { lr: 0.05, momentum: 0.5 });
+    random.begin_sequence(9).unwrap();
+    assert_eq!(params(random.as_mut(), &mut sgd), p0);
+    sgd.backward(random.as_mut(), &inputs, grads());
+    let s1 = params(random.as_mut(), &mut sgd);
+    sgd.backward(random.as_mut(), &inputs, grads());
+    let s2 = params(random.as_mut(), &mut sgd);
+    for ((a, b), c) in s1.iter().zip(&s2).zip(&p0) {
+        assert_eq!(a.pose[0], c.pose[0] - 0.05, "{a:?}");
+        assert_eq!(b.pose[0], a.pose[0] - 0.05 * (0.5 * 1.0 + 1.0));
+        assert_eq!((&b.pose[1..], b.focal), (&c.pose[1..], c.focal), "no gradient, no move");
+    }
     // A ground-truth initialisation needs the gt input.
     let mut blind =
         node::<FreeParameters>(&FreeParametersSettings { init: FreeInit::GroundTruth }, &out);
@@ -813,7 +828,7 @@ fn the_teacher_predicts_as_the_pretrained_network_and_never_changes() {
     };
     assert_eq!(s0, t0);
     // The student moves; the teacher's predictions stay (cached per frame, frozen weights).
-    adapt.adam.lr = 1e-2;
+    adapt.optimizer = Optimizer::Adam(AdamConfig { lr: 1e-2, ..Default::default() });
     adapt.forward(student.as_mut(), &inputs).unwrap();
     let g: Vec<Params> = (0..3).map(|_| Params { focal: 1.0, ..Params::zeros(0.0) }).collect();
     adapt.backward(student.as_mut(), &inputs, [("params", Grad::Params(g))].into_iter().collect());

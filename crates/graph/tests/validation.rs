@@ -179,3 +179,37 @@ fn a_non_positive_final_learning_rate_is_reported_at_the_schedule() {
     assert!(e.message.contains("final_learning_rate"), "{e}");
     assert_eq!(e.location.map(|l| l.line), position_of(&text, "schedule").map(|l| l.line));
 }
+
+#[test]
+fn a_bad_sgd_momentum_is_reported_at_the_field() {
+    let sgd = |m: &str| {
+        BASE.replace(
+            "pairs_per_batch: 2)",
+            &format!("pairs_per_batch: 2,\n        optimizer: Sgd(momentum: {m}))"),
+        )
+    };
+    for good in ["0.0", "0.9"] {
+        let p = Pipeline::parse(&sgd(good), "p.ron").unwrap();
+        assert!(format!("{:?}", p.spec.schedule).contains("Sgd"), "{:?}", p.spec.schedule);
+    }
+    for bad in ["-0.5", "1.0", "1.5", "inf", "NaN"] {
+        let text = sgd(bad);
+        let e = fails(&text);
+        assert!(e.message.contains("`momentum`") && e.message.contains("[0, 1)"), "{bad}: {e}");
+        assert_eq!(e.location, position_of(&text, "momentum:"), "{bad}: {e}");
+    }
+    // The rate of an SGD schedule is checked as Adam's is; Optimize takes the setting too.
+    let e = fails(&sgd("0.5").replace("learning_rate: 1e-4", "learning_rate: -1.0"));
+    assert!(e.message.contains("`learning_rate`"), "{e}");
+    let text = BASE.replace(
+        "Adapt(iterations: 5, learning_rate: 1e-4, pairs_per_batch: 2)",
+        "Optimize(iterations: 5, learning_rate: 1e-2, optimizer: Sgd(momentum: 2.0))",
+    );
+    let e = fails(&text);
+    assert!(e.message.contains("`momentum`"), "{e}");
+    // An unknown optimiser or setting is a parse error naming it.
+    let e = fails(&BASE.replace("pairs_per_batch: 2)", "pairs_per_batch: 2, optimizer: Lbfgs)"));
+    assert!(e.message.contains("Lbfgs"), "{e}");
+    let e = fails(&sgd("0.5").replace("momentum: 0.5", "momentum: 0.5, nesterov: true"));
+    assert!(e.message.contains("nesterov"), "{e}");
+}

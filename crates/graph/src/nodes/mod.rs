@@ -5,7 +5,7 @@
 //! its port constants) and returns its outputs; `backward` receives d loss / d outputs and
 //! returns d loss / d inputs (the runner accumulates them and walks the nodes in reverse order).
 //! Predictors consume the gradient of their parameters: the regressor injects it into dfdx and
-//! takes an Adam step, free parameters take their own Adam step.
+//! takes an optimiser step (Adam or SGD, [`Step::optimizer`]), free parameters take their own.
 //!
 //! [`NodeDef`]: crate::registry::NodeDef
 
@@ -31,7 +31,7 @@ pub use source::{
 use crate::error::GraphError;
 use crate::ports::{Grads, Inputs, Outputs};
 use crate::sample::Params;
-use mocap_net::{AdamConfig, BnMode, Regressor};
+use mocap_net::{BnMode, Optimizer, Regressor};
 use mocap_smpl::BodyModel;
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -71,8 +71,8 @@ pub struct Step<'a> {
     pub pairs: &'a [(usize, usize)],
     /// The schedule's mode.
     pub mode: Mode,
-    /// Optimiser settings of the step.
-    pub adam: AdamConfig,
+    /// Optimiser settings of the step (the update rule and its rate).
+    pub optimizer: Optimizer,
     /// BatchNorm mode for adaptation.
     pub bn: BnMode,
     /// The body model (faces, rest joints).

@@ -222,7 +222,7 @@ impl Node for RegressorNode {
         else {
             return Ok(Vec::new());
         };
-        self.net.apply_gradients(fwd, g, &step.adam)?;
+        self.net.apply_gradients(fwd, g, step.optimizer)?;
         Ok(Vec::new())
     }
 
@@ -280,25 +280,40 @@ impl NodeDef for FreeParameters {
     }
 }
 
-/// Adam state of one flat parameter vector.
+/// Optimiser state of one flat parameter vector: Adam's moments, or SGD's velocity in `m`.
 ///
-/// The same update as the network's (`mocap_net::AdamConfig`, PyTorch semantics, L2
+/// Adam is the same update as the network's (`mocap_net::AdamConfig`, PyTorch semantics, L2
 /// `weight_decay` added to the gradient), in the form `lr m^ / (sqrt(v^) + eps)` with the
-/// bias-corrected moments written out.
+/// bias-corrected moments written out; SGD is the network's own kernel
+/// ([`mocap_net::SgdConfig::step`]).
 #[derive(Debug, Clone)]
-struct AdamState {
+struct OptimizerState {
     m: Vec<f32>,
     v: Vec<f32>,
     t: i32,
 }
 
-impl AdamState {
+impl OptimizerState {
     fn new(n: usize) -> Self {
         Self { m: vec![0.0; n], v: vec![0.0; n], t: 0 }
     }
 
-    /// One step of `x` against the gradient `g`.
-    fn step(&mut self, a: &mocap_net::AdamConfig, x: &mut [f32], g: &[f32]) {
+    /// One step of `x` against the gradient `g` with `opt`.
+    fn step(
+        &mut self,
+        opt: &mocap_net::Optimizer,
+        x: &mut [f32],
+        g: &[f32],
+    ) -> Result<(), GraphError> {
+        match opt {
+            mocap_net::Optimizer::Adam(a) => self.adam(a, x, g),
+            mocap_net::Optimizer::Sgd(s) => s.step(x, g, &mut self.m)?,
+        }
+        Ok(())
+    }
+
+    /// One Adam step of `x` against the gradient `g`.
+    fn adam(&mut self, a: &mocap_net::AdamConfig, x: &mut [f32], g: &[f32]) {
         self.t += 1;
         let (b1t, b2t) = (1.0 - a.beta1.powi(self.t), 1.0 - a.beta2.powi(self.t));
         for (k, (x, &g)) in x.iter_mut().zip(g).enumerate() {
@@ -312,12 +327,12 @@ impl AdamState {
 
 use crate::layout::{from_flat, to_flat, FLAT, FOCAL};
 
-/// The running free parameters: per frame, the flat parameters and their Adam state, made on
-/// the first step that sees the frame.
+/// The running free parameters: per frame, the flat parameters and their optimiser state, made
+/// on the first step that sees the frame.
 pub struct FreeParametersNode {
     init: FreeInit,
     yaw: f32,
-    frames: HashMap<usize, (Vec<f32>, AdamState)>,
+    frames: HashMap<usize, (Vec<f32>, OptimizerState)>,
 }
 
 impl FreeParametersNode {
@@ -374,8 +389,7 @@ impl Node for FreeParametersNode {
                 };
                 let size = crops.get(i).map_or(0, |c| c.crop.size as usize);
                 let flat = to_flat(&self.initial(size, t));
-                let adam = AdamState::new(FLAT);
-                self.frames.insert(f.frame, (flat, adam));
+                self.frames.insert(f.frame, (flat, OptimizerState::new(FLAT)));
             }
             let (flat, _) = &self.frames[&f.frame];
             out.push(from_flat(flat));
@@ -393,7 +407,6 @@ impl Node for FreeParametersNode {
             return Ok(Vec::new());
         }
         let Some(Grad::Params(g)) = grads.get(PARAMS.name) else { return Ok(Vec::new()) };
-        let a = step.adam;
         for (f, gp) in step.frames.iter().zip(g) {
             let Some((flat, st)) = self.frames.get_mut(&f.frame) else { continue };
             let mut gf = to_flat(&Params { focal: 1.0, ..gp.clone() });
@@ -406,7 +419,7 @@ impl Node for FreeParametersNode {
                     problem: "non-finite gradient of the free parameters".into(),
                 });
             }
-            st.step(&a, flat, &gf);
+            st.step(&step.optimizer, flat, &gf)?;
         }
         Ok(Vec::new())
     }
