@@ -23,7 +23,8 @@
 # interrupted protocol continues where it stopped. Environment: OUT (default
 # out/protocol/SIZE), BIN / REPORT (the graph-run / protocol-report binaries), PRETRAIN_ROOT,
 # RUNS (number of runs, default 3), VAL_RUNS (validation runs, default 1), JOBS (1: one
-# process at a time; default 2: the two evidence modes side by side).
+# process at a time; default 2: the two evidence modes side by side), ONLY (validate: an
+# extended regular expression; only the candidates whose name matches run, e.g. ONLY='_sgd_').
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SIZE=${1:-small}
@@ -135,6 +136,7 @@ validate_mode() {
       set -- $v
       local name=$1 file=$2
       shift 2
+      if [ -n "${ONLY:-}" ] && ! [[ $name =~ $ONLY ]]; then continue; fi
       local sets=()
       for kv in "$@"; do sets+=(--set "$kv"); done
       stage validation "$evid" "$r" "$name" "$P/$file" --set "name=\"$name\"" "${sets[@]}"
