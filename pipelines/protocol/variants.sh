@@ -23,6 +23,9 @@ VARIANTS=(
   "all_trunc8_huber1_m2_i200p2_sgd_1e-6 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) schedule.optimizer=Sgd(momentum:0.0) schedule.learning_rate=1e-6"
   "all_trunc8_huber1_m2_i200p2_sgd_3e-6 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) schedule.optimizer=Sgd(momentum:0.0) schedule.learning_rate=3e-6"
   "all_trunc8_huber1_m2_i200p2_sgd_6e-6 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) schedule.optimizer=Sgd(momentum:0.0) schedule.learning_rate=6e-6"
+  # Heavy-ball momentum 0.9 (a step of about rate / (1 - 0.9) x gradient once it builds up).
+  "all_trunc8_huber1_m2_i200p2_sgdm0.9_1e-7 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) schedule.optimizer=Sgd(momentum:0.9) schedule.learning_rate=1e-7"
+  "all_trunc8_huber1_m2_i200p2_sgdm0.9_3e-7 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) schedule.optimizer=Sgd(momentum:0.9) schedule.learning_rate=3e-7"
   # Beyond the paper: the anchor to the teacher's predictions and temporal smoothness on top.
   # (Its base is the kpt+seg+motion candidate validation picked: Huber motion at weight 2.)
   "drift_a0.1_s1_i200p2 drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=0.1 smooth.weight=1.0"
