@@ -26,7 +26,15 @@ VARIANTS=(
   # Heavy-ball momentum 0.9 (a step of about rate / (1 - 0.9) x gradient once it builds up).
   "all_trunc8_huber1_m2_i200p2_sgdm0.9_1e-7 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) schedule.optimizer=Sgd(momentum:0.9) schedule.learning_rate=1e-7"
   "all_trunc8_huber1_m2_i200p2_sgdm0.9_3e-7 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) schedule.optimizer=Sgd(momentum:0.9) schedule.learning_rate=3e-7"
+  # A 10x lower rate for each loss set (added when the full-size pretrained network, size
+  # medium, got worse under every candidate above at 1e-4).
+  "kpt_i100p4_lr1e-5 selfsup_kpt.ron schedule.iterations=100 schedule.pairs_per_batch=4 schedule.learning_rate=1e-5"
+  "seg_w10_trunc8_i200p2_lr1e-5 selfsup_kpt_seg.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) schedule.learning_rate=1e-5"
+  "all_trunc8_huber1_m2_i200p2_lr1e-5 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) schedule.learning_rate=1e-5"
   # Beyond the paper: the anchor to the teacher's predictions and temporal smoothness on top.
   # (Its base is the kpt+seg+motion candidate validation picked: Huber motion at weight 2.)
   "drift_a0.1_s1_i200p2 drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=0.1 smooth.weight=1.0"
+  # Stronger anchors (added with the lower rates above, for the same reason).
+  "drift_a1_s1_i200p2 drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=1.0 smooth.weight=1.0"
+  "drift_a10_s1_i200p2 drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=10.0 smooth.weight=1.0"
 )
