@@ -324,7 +324,7 @@ impl Camera {
         grad_points: Option<&mut [[f32; 3]]>,
     ) -> Result<CameraGrad> {
         check_len("grad_cam", points.len(), grad_cam.len())?;
-        let r = self.rotation();
+        let rt = transpose(&self.rotation());
         let mut acc = Accum::<f32>::default();
         let mut out = grad_points;
         if let Some(o) = &out {
@@ -338,7 +338,7 @@ impl Camera {
                 }
             }
             if let Some(o) = out.as_deref_mut() {
-                o[i] = mat_vec(&transpose(&r), *g);
+                o[i] = mat_vec(&rt, *g);
             }
         }
         Ok(self.finish(acc).to_grad())
