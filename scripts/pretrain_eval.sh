@@ -21,9 +21,7 @@ esac
 BIN="${GRAPH_RUN:-target/release/graph-run}"
 [ -x "$BIN" ] || cargo build --release -q -p mocap-graph --bin graph-run
 [ -d data/motion ] || scripts/fetch_motion.sh
-motion() {
-  echo "Mix(mocap: (dir: \"data/motion\", split: $CLIPS, explicit_split: (train: [\"humanoid3d_backflip\", \"humanoid3d_cartwheel\", \"humanoid3d_crawl\", \"humanoid3d_dance_b\", \"humanoid3d_getup_faceup\", \"humanoid3d_jump\", \"humanoid3d_kick\", \"humanoid3d_roll\", \"humanoid3d_spin\", \"humanoid3d_walk\"], validation: [\"01_01\", \"humanoid3d_punch\", \"humanoid3d_run\"], test: [\"humanoid3d_dance_a\", \"humanoid3d_getup_facedown\", \"humanoid3d_spinkick\"])), fraction: $1)"
-}
+source pipelines/protocol/motion.sh
 echo "| network | split | part | per-joint (mm) | PA-MPJPE (mm) | rotation (deg) | frames |"
 echo "|---|---|---|---:|---:|---:|---:|"
 for arg in "$@"; do
@@ -35,7 +33,7 @@ for arg in "$@"; do
     if [ ! -f "$dir/summary.json" ]; then
       mkdir -p "$(dirname "$dir")"
       "$BIN" "$PIPE" --out "$dir" --quiet --set "net.checkpoint=\"$(realpath "$ck")\"" \
-        --set "data.motion=$(motion "${part##*:}")" ${SEED:+--set seed=$SEED} > "$dir.log" 2>&1 \
+        --set "data.motion=$(motion "$CLIPS" "${part##*:}")" ${SEED:+--set seed=$SEED} > "$dir.log" 2>&1 \
         || { echo "pretrain_eval: evaluation failed, see $dir.log" >&2; exit 1; }
     fi
     python3 - "$dir/frames.json" "$name" "$SPLIT" "${part%%:*}" <<'PY'

@@ -55,10 +55,8 @@ if [ ! -d data/motion ]; then
   scripts/fetch_motion.sh
 fi
 
-# The Mix motion of a split (the clip lists of SPLITS.md).
-motion() {
-  echo "Mix(mocap: (dir: \"data/motion\", split: $1, explicit_split: (train: [\"humanoid3d_backflip\", \"humanoid3d_cartwheel\", \"humanoid3d_crawl\", \"humanoid3d_dance_b\", \"humanoid3d_getup_faceup\", \"humanoid3d_jump\", \"humanoid3d_kick\", \"humanoid3d_roll\", \"humanoid3d_spin\", \"humanoid3d_walk\"], validation: [\"01_01\", \"humanoid3d_punch\", \"humanoid3d_run\"], test: [\"humanoid3d_dance_a\", \"humanoid3d_getup_facedown\", \"humanoid3d_spinkick\"])), fraction: 0.5)"
-}
+# The Mix motion of a split: motion SPLIT (pipelines/protocol/motion.sh).
+source $P/motion.sh
 
 pre_dir() { echo "${PRETRAIN_ROOT:-$OUT/pretrain}/r$1"; }
 ckpt() { echo "$(pre_dir "$1")/checkpoints/regressor.safetensors"; }

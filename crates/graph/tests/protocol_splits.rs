@@ -58,8 +58,7 @@ fn every_pipeline_and_script_uses_the_split_of_splits_md() {
 
     let mut files: Vec<PathBuf> = vec![
         root().join("pipelines/pretrain_stream.ron"),
-        root().join("scripts/protocol.sh"),
-        root().join("scripts/pretrain_eval.sh"),
+        root().join("pipelines/protocol/motion.sh"),
     ];
     for dir in ["pipelines/protocol", "pipelines/pretrain_stream"] {
         for e in std::fs::read_dir(root().join(dir)).unwrap() {
