@@ -56,8 +56,11 @@ pub struct CameraParams {
 /// [`CameraParams`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CameraGrad {
-    /// d loss / d angles.
+    /// d loss / d angles: [`CameraGrad::rotation`] chained through `R(a, b, c)`.
     pub angles: [f32; 3],
+    /// d loss / d R (row-major) of the rotation `R = Rx(a) Ry(b) Rz(c)`: the gradient a
+    /// predictor with another rotation form (a 6D output, say) chains through its own map.
+    pub rotation: [[f32; 3]; 3],
     /// d loss / d tx.
     pub tx: f32,
     /// d loss / d ty.
@@ -372,7 +375,7 @@ impl Camera {
     /// Chains the accumulated d loss / d R through the Euler angles.
     fn finish<T: Real>(&self, acc: Accum<T>) -> GradGeneric<T> {
         let g_ang = euler_vjp(self.params.angles.map(|x| T::from_f64(x as f64)), &acc.r);
-        GradGeneric { angles: g_ang, translation: acc.t, focal: acc.f }
+        GradGeneric { angles: g_ang, rotation: acc.r, translation: acc.t, focal: acc.f }
     }
 
     /// This camera (a full-image camera) expressed in the pixels of `crop`: the focal length is
@@ -400,6 +403,8 @@ impl Camera {
 pub struct GradGeneric<T> {
     /// d loss / d angles.
     pub angles: [T; 3],
+    /// d loss / d R (row-major).
+    pub rotation: [[T; 3]; 3],
     /// d loss / d (tx, ty, depth).
     pub translation: [T; 3],
     /// d loss / d focal.
@@ -411,6 +416,7 @@ impl<T: Real> GradGeneric<T> {
         let f = |x: T| x.to_f64() as f32;
         CameraGrad {
             angles: self.angles.map(f),
+            rotation: self.rotation.map(|row| row.map(f)),
             tx: f(self.translation[0]),
             ty: f(self.translation[1]),
             depth: f(self.translation[2]),

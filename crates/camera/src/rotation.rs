@@ -169,6 +169,40 @@ pub fn matrix_to_euler<T: Real>(m: &Mat3<T>) -> [T; 3] {
     [T::from_f64(a), T::from_f64(b), T::from_f64(c)]
 }
 
+/// Chains a gradient with respect to the Euler angles of [`matrix_to_euler`] back to the
+/// matrix: given `grad_angles = d loss / d [a, b, c]`, returns `d loss / d m[i][j]` (row-major).
+///
+/// The angles read three entries' worth of the matrix (`a = atan2(-m12, m22)`,
+/// `b = asin(m02)`, `c = atan2(-m01, m00)`), so only `m00, m01, m02, m12, m22` receive a
+/// gradient. At the gimbal (`|cos b|` below [`GIMBAL_EPS`]) the angles are not differentiable
+/// functions of the matrix; the gradient there is taken as 0.
+///
+/// ```
+/// use mocap_camera::rotation::{euler_to_matrix, matrix_to_euler_vjp};
+/// // d b / d m02 = 1 / cos b.
+/// let m = euler_to_matrix([0.3f64, 0.4, -1.0]);
+/// let g = matrix_to_euler_vjp(&m, [0.0, 1.0, 0.0]);
+/// assert!((g[0][2] - 1.0 / 0.4f64.cos()).abs() < 1e-12);
+/// ```
+pub fn matrix_to_euler_vjp<T: Real>(m: &Mat3<T>, grad_angles: [T; 3]) -> Mat3<T> {
+    let r = |i: usize, j: usize| m[i][j].to_f64();
+    let g = grad_angles.map(|x| x.to_f64());
+    let mut out = [[0.0f64; 3]; 3];
+    let sb = r(0, 2).clamp(-1.0, 1.0);
+    let cb = (1.0 - sb * sb).sqrt();
+    if cb > GIMBAL_EPS {
+        // atan2(y, x): d/dy = x / (x^2 + y^2), d/dx = -y / (x^2 + y^2).
+        let na = (r(1, 2) * r(1, 2) + r(2, 2) * r(2, 2)).max(f64::MIN_POSITIVE);
+        out[1][2] = -g[0] * r(2, 2) / na;
+        out[2][2] = g[0] * r(1, 2) / na;
+        out[0][2] = g[1] / cb;
+        let nc = (r(0, 1) * r(0, 1) + r(0, 0) * r(0, 0)).max(f64::MIN_POSITIVE);
+        out[0][1] = -g[2] * r(0, 0) / nc;
+        out[0][0] = g[2] * r(0, 1) / nc;
+    }
+    out.map(|row| row.map(T::from_f64))
+}
+
 /// The rotation matrix of an axis-angle vector (direction = axis, norm = angle in radians);
 /// Rodrigues' formula, with its second-order expansion near zero.
 pub fn axis_angle_to_matrix<T: Real>(aa: [T; 3]) -> Mat3<T> {
@@ -312,6 +346,42 @@ mod tests {
         m[0] -= h;
         let fd = (euler_chordal(p, &target).0 - euler_chordal(m, &target).0) / (2.0 * h);
         assert!((g[0] - fd).abs() < 1e-7);
+    }
+
+    #[test]
+    fn matrix_to_euler_vjp_matches_finite_differences() {
+        let mut seed = 11u64;
+        for _ in 0..20 {
+            let a = [0, 1, 2].map(|k| {
+                let x = lcg(&mut seed);
+                if k == 1 {
+                    1.4 * x
+                } else {
+                    3.0 * x
+                }
+            });
+            let m = euler_to_matrix(a);
+            let g = [lcg(&mut seed), lcg(&mut seed), lcg(&mut seed)];
+            let loss = |m: &Mat3<f64>| {
+                let e = matrix_to_euler(m);
+                (0..3).map(|k| g[k] * e[k]).sum::<f64>()
+            };
+            let d = matrix_to_euler_vjp(&m, g);
+            for i in 0..3 {
+                for j in 0..3 {
+                    let h = 1e-6;
+                    let (mut p, mut q) = (m, m);
+                    p[i][j] += h;
+                    q[i][j] -= h;
+                    let fd = (loss(&p) - loss(&q)) / (2.0 * h);
+                    assert!(
+                        (fd - d[i][j]).abs() < 1e-6 * fd.abs().max(1.0),
+                        "{a:?} [{i}][{j}]: fd {fd} vjp {}",
+                        d[i][j]
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -32,7 +32,13 @@ fn loss_at(cam: &Camera, k: usize, h: f64, pts: &[[f64; 3]], w: &[[f64; 2]]) -> 
         p.focal as f64,
     ];
     v[k] += h;
-    let r = mocap_camera::euler_to_matrix([v[0], v[1], v[2]]);
+    loss_with(cam, mocap_camera::euler_to_matrix([v[0], v[1], v[2]]), &v[3..], pts, w)
+}
+
+/// The loss with the rotation matrix replaced by `r` (any matrix: projection is defined for
+/// all) and `v = [tx, ty, depth, focal]`, in f64.
+fn loss_with(cam: &Camera, r: [[f64; 3]; 3], v: &[f64], pts: &[[f64; 3]], w: &[[f64; 2]]) -> f64 {
+    let v = [0.0, 0.0, 0.0, v[0], v[1], v[2], v[3]];
     let weak = cam.projection == Projection::WeakPerspective;
     let (cx, cy) = (cam.principal_point[0] as f64, cam.principal_point[1] as f64);
     let mut s = 0.0;
@@ -122,6 +128,27 @@ fn check(projection: Projection, seed0: u64) {
                 gx64[i][j]
             );
             assert!((gx32[i][j] as f64 - fd).abs() < 1e-3 * fd.abs().max(1.0));
+        }
+    }
+    // The rotation matrix, entry by entry.
+    let p = &cam.params;
+    let rest = [p.tx, p.ty, p.depth, p.focal].map(f64::from);
+    let r0 = mocap_camera::euler_to_matrix(p.angles.map(f64::from));
+    for i in 0..3 {
+        for j in 0..3 {
+            let h = 1e-6;
+            let (mut rp, mut rm) = (r0, r0);
+            rp[i][j] += h;
+            rm[i][j] -= h;
+            let fd = (loss_with(&cam, rp, &rest, &pts, &w) - loss_with(&cam, rm, &rest, &pts, &w))
+                / (2.0 * h);
+            let tol = 1e-6 * fd.abs().max(1.0);
+            assert!(
+                (g64.rotation[i][j] - fd).abs() < tol,
+                "R[{i}][{j}]: {} vs {fd}",
+                g64.rotation[i][j]
+            );
+            assert!((g32.rotation[i][j] as f64 - fd).abs() < 2e-3 * fd.abs().max(1.0));
         }
     }
 }
@@ -292,6 +319,13 @@ fn camera_frame_gradients_match_finite_differences() {
             b[i][j] -= h;
             let fd = (value(v0, &a) - value(v0, &b)) / (2.0 * h);
             assert!((f64::from(gx[i][j]) - fd).abs() < 1e-4 * fd.abs().max(1.0), "point {i} {j}");
+        }
+    }
+    // d / d R[i][j] of sum w . (R X + t) is sum over points of w_i X_j.
+    for i in 0..3 {
+        for j in 0..3 {
+            let want: f64 = p64.iter().zip(&w).map(|(x, w)| f64::from(w[i]) * x[j]).sum();
+            assert!((f64::from(g.rotation[i][j]) - want).abs() < 1e-4 * want.abs().max(1.0));
         }
     }
     // A length mismatch is an error, not a panic.

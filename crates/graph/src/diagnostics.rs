@@ -46,8 +46,11 @@ pub struct Diagnostic {
     pub cos_with: Vec<(String, f64)>,
 }
 
-/// Flat parameter gradient with the focal entry taken with respect to ln f.
+/// Flat parameter gradient with the focal entry taken with respect to ln f and the rotation
+/// taken with respect to the angles.
 fn flat_grad(g: &Params, p: &Params) -> Vec<f64> {
+    let mut g = g.clone();
+    g.fold_rotation_grad(p.angles);
     let mut v: Vec<f64> = g.pose.iter().chain(&g.betas).map(|&x| f64::from(x)).collect();
     v.resize(crate::layout::GROUPS.angles.start, 0.0);
     v.extend(g.angles.iter().chain(&g.trans).map(|&x| f64::from(x)));

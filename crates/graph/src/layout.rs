@@ -63,6 +63,7 @@ pub fn from_flat(v: &[f32]) -> Params {
         angles: [a[0], a[1], a[2]],
         trans: [t[0], t[1]],
         focal: v[FOCAL].exp(),
+        rotation_grad: [[0.0; 3]; 3],
     }
 }
 
@@ -80,6 +81,7 @@ mod tests {
             angles: [3.0, 0.2, -0.1],
             trans: [0.1, -0.2],
             focal: 250.0,
+            rotation_grad: [[0.0; 3]; 3],
         };
         let flat = to_flat(&p);
         assert_eq!(flat.len(), FLAT);

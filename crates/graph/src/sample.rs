@@ -83,4 +83,7 @@ pub fn add_params(a: &mut Params, b: &Params, s: f32) {
     (0..3).for_each(|k| a.angles[k] += s * b.angles[k]);
     (0..2).for_each(|k| a.trans[k] += s * b.trans[k]);
     a.focal += s * b.focal;
+    for (x, y) in a.rotation_grad.iter_mut().flatten().zip(b.rotation_grad.iter().flatten()) {
+        *x += s * y;
+    }
 }

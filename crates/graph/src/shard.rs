@@ -720,6 +720,7 @@ fn merge_run_of(dir: &Path, expect: Option<&str>) -> Result<RunSummary, GraphErr
                 angles: array3(&p.angles)?,
                 trans: array2(&p.trans)?,
                 focal: f32::from_bits(p.focal),
+                rotation_grad: [[0.0; 3]; 3],
             };
             sinks.params.push((p.sequence, p.frame, pred, crop));
         }

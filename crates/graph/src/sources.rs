@@ -226,6 +226,7 @@ pub fn from_synthetic(
             angles: cam.angles,
             trans: cam.trans,
             focal: cam.focal,
+            rotation_grad: [[0.0; 3]; 3],
         };
         let vertices = truth
             .vertices
@@ -432,6 +433,7 @@ pub fn from_surreal(
             angles: gt.camera.params.angles,
             trans,
             focal,
+            rotation_grad: [[0.0; 3]; 3],
         };
         sample.truth = Some(Arc::new(FrameTruth { params, joints, vertices: Some(vertices) }));
     }

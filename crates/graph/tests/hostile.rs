@@ -281,13 +281,18 @@ fn a_checkpoint_of_another_preset_is_an_error_naming_it() {
     cfg.input.heatmaps = mocap_graph::sample::HEATMAPS;
     let ck = dir.join("tiny.safetensors");
     mocap_net::Regressor::new(cfg).unwrap().save(&ck).unwrap();
-    let paper = RegressorSettings { preset: NetPreset::Paper, checkpoint: Some(ck.clone()) };
+    let paper = RegressorSettings {
+        preset: NetPreset::Paper,
+        checkpoint: Some(ck.clone()),
+        rotation: None,
+    };
     let Err(e) = RegressorNode::new(&paper, Some(ck.clone()), 32, 1, &dir) else {
         panic!("a Tiny checkpoint ran as Paper")
     };
     let msg = e.to_string();
     assert!(msg.contains("preset Paper") && msg.contains("holds preset Tiny"), "{msg}");
-    let tiny = RegressorSettings { preset: NetPreset::Tiny, checkpoint: Some(ck.clone()) };
+    let tiny =
+        RegressorSettings { preset: NetPreset::Tiny, checkpoint: Some(ck.clone()), rotation: None };
     assert!(RegressorNode::new(&tiny, Some(ck.clone()), 32, 1, &dir).is_ok());
     // The crop hint can be followed: it names each source's setting.
     let Err(e) = RegressorNode::new(&tiny, Some(ck), 64, 1, &dir) else { panic!() };

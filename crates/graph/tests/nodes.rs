@@ -137,6 +137,14 @@ impl Run {
     }
 }
 
+/// The gradients `g` at `p` with their rotation-matrix part chained into the angles (what an
+/// angle-parameterised predictor sees; finite differences here bump the angles).
+fn folded(g: &[Params], p: &[Params]) -> Vec<Params> {
+    let mut g = g.to_vec();
+    g.iter_mut().zip(p).for_each(|(g, p)| g.fold_rotation_grad(p.angles));
+    g
+}
+
 fn loss_of(outs: &HashMap<&'static str, Value>) -> f64 {
     match outs.get("loss") {
         Some(Value::Loss(v)) => *v,
@@ -293,7 +301,7 @@ fn ground_truth_node_outputs_the_truth_and_names_a_frame_without_one() {
 #[test]
 fn the_regressor_predicts_per_crop_and_learns_from_a_gradient() {
     let out = temp_dir("regressor");
-    let s = RegressorSettings { preset: NetPreset::Tiny, checkpoint: None };
+    let s = RegressorSettings { preset: NetPreset::Tiny, checkpoint: None, rotation: None };
     let mut n = node::<Regressor>(&s, &out);
     assert!(out.join("checkpoints/initial.safetensors").exists());
     let d = data();
@@ -322,6 +330,56 @@ fn the_regressor_predicts_per_crop_and_learns_from_a_gradient() {
     // Without heat maps there is no network input.
     let e = eval.forward(n.as_mut(), &inputs[..1]).unwrap_err();
     assert!(matches!(e, GraphError::Input { port: "heatmaps", .. }), "{e}");
+}
+
+/// A 6D regressor takes a gradient on the rotation matrix straight to its outputs, also for
+/// a side-on target (the Euler gimbal); its checkpoint keeps the form.
+#[test]
+fn a_six_d_regressor_descends_a_rotation_gradient_and_its_checkpoint_keeps_the_form() {
+    let out = temp_dir("regressor_6d");
+    let six = Some(RotationOutput::SixD);
+    let s = RegressorSettings { preset: NetPreset::Tiny, checkpoint: None, rotation: six };
+    let mut n = node::<Regressor>(&s, &out);
+    let d = data();
+    let inputs = [("image", &d["crop"]), ("heatmaps", &d["heatmaps"])];
+    let mut eval = Run::new(Mode::Evaluate, &out);
+    // loss = -tr(T^T R): minimal where R = T, a body seen side-on (b = pi / 2).
+    let target = mocap_camera::euler_to_matrix([std::f32::consts::PI, 1.5707964, 0.0]);
+    let alignment = |p: &[Params]| -> Vec<f32> {
+        p.iter()
+            .map(|p| {
+                let r = mocap_camera::euler_to_matrix(p.angles);
+                (0..9).map(|k| r[k / 3][k % 3] * target[k / 3][k % 3]).sum()
+            })
+            .collect()
+    };
+    let Value::Params(before) = &eval.forward(n.as_mut(), &inputs).unwrap()["params"] else {
+        panic!()
+    };
+    let mut adapt = Run::new(Mode::Adapt, &out);
+    adapt.optimizer = Optimizer::Adam(AdamConfig { lr: 1e-2, ..Default::default() });
+    for _ in 0..5 {
+        adapt.forward(n.as_mut(), &inputs).unwrap();
+        let g = Params { rotation_grad: target.map(|row| row.map(|x| -x)), ..Params::zeros(0.0) };
+        let grads = [("params", Grad::Params(vec![g; 3]))].into_iter().collect();
+        adapt.backward(n.as_mut(), &inputs, grads);
+    }
+    let Value::Params(after) = &eval.forward(n.as_mut(), &inputs).unwrap()["params"] else {
+        panic!()
+    };
+    let (b, a) = (alignment(before), alignment(after));
+    assert!(b.iter().zip(&a).all(|(b, a)| a > b), "{b:?} -> {a:?}");
+    // The checkpoint holds the 6D form: loading it as is works, naming another form does not.
+    let ck = Some(out.join("checkpoints/initial.safetensors"));
+    let load =
+        |rotation| RegressorSettings { preset: NetPreset::Tiny, checkpoint: ck.clone(), rotation };
+    let kept = out.join("kept");
+    assert!(Regressor::build(&load(None), &ctx(&kept)).is_ok());
+    assert!(Regressor::build(&load(six), &ctx(&kept)).is_ok());
+    let Err(e) = Regressor::build(&load(Some(RotationOutput::Angles)), &ctx(&kept)) else {
+        panic!("a form other than the checkpoint's was accepted")
+    };
+    assert!(e.to_string().contains("rotation: Angles"), "{e}");
 }
 
 #[test]
@@ -710,6 +768,9 @@ fn matrix_rotation_supervision_sees_rotations_not_angles_and_its_gradient_is_exa
     at(&mut run, n.as_mut(), &p);
     let g = run.backward(n.as_mut(), &[], Grads::new());
     let Some(Grad::Params(g)) = g.get("params") else { panic!() };
+    // The rotation term's gradient is with respect to the matrix, and only that.
+    assert!(g[1].angles == [0.0; 3] && g[1].rotation_grad != [[0.0; 3]; 3], "{:?}", g[1]);
+    let g = folded(g, &p);
     let h = 1e-3;
     let mut check = |name: &str, an: f32, set: &dyn Fn(&mut Params, f32)| {
         let (mut a, mut b) = (p.clone(), p.clone());
@@ -768,7 +829,7 @@ fn joint_supervision_through_the_body_and_camera_has_an_exact_gradient() {
             a.pose.iter_mut().zip(&b.pose).for_each(|(x, y)| *x += y);
             (0..3).for_each(|k| a.angles[k] += b.angles[k]);
         }
-        (loss, Some(gp))
+        (loss, Some(folded(&gp, p)))
     };
     let truth = truth();
     // The truth's body in its camera is the true skeleton, pelvis aligned.
@@ -919,7 +980,7 @@ fn check_params_gradient(
     run.forward(n, &inputs).unwrap();
     let g = run.backward(n, &inputs, Grads::new());
     let Some(Grad::Params(g)) = g.get("params") else { panic!("no gradient on params") };
-    let g = g.clone();
+    let g = folded(g, p);
     let mut f = |q: &[Params]| {
         let v = Value::Params(q.to_vec());
         let mut inputs = vec![("params", &v)];
@@ -954,7 +1015,7 @@ fn check_params_gradient(
 #[test]
 fn the_teacher_predicts_as_the_pretrained_network_and_never_changes() {
     let out = temp_dir("teacher");
-    let s = RegressorSettings { preset: NetPreset::Tiny, checkpoint: None };
+    let s = RegressorSettings { preset: NetPreset::Tiny, checkpoint: None, rotation: None };
     let mut student = node::<Regressor>(&s, &out);
     let ck = out.join("checkpoints/initial.safetensors");
     let t = drift::TeacherSettings { preset: NetPreset::Tiny, checkpoint: ck };
@@ -1002,6 +1063,7 @@ fn the_anchor_is_zero_at_its_target_and_its_gradient_is_exact() {
         angles: 1.0,
         translation: 0.1,
         focal: 0.1,
+        rotation: RotationLoss::Angles,
     };
     let mut n = node::<drift::ParameterAnchor>(&s, &out);
     let target = truth();
@@ -1032,12 +1094,36 @@ fn the_anchor_is_zero_at_its_target_and_its_gradient_is_exact() {
     // A target of another length is refused.
     let short = Value::Params(target[..2].to_vec());
     assert!(run.forward(n.as_mut(), &[("params", &pv), ("target", &short)]).is_err());
+    // The rotation as a matrix: zero for the same rotation under other angles, exact gradient.
+    let mut m = node::<drift::ParameterAnchor>(
+        &drift::AnchorSettings { rotation: RotationLoss::Matrix, ..s },
+        &out,
+    );
+    let pi = std::f32::consts::PI;
+    let mut twin = target.clone();
+    twin.iter_mut().for_each(|p| p.angles = [p.angles[0] + pi, pi - p.angles[1], p.angles[2] + pi]);
+    let l = loss_of(
+        &run.forward(m.as_mut(), &[("params", &Value::Params(twin)), ("target", &tv)]).unwrap(),
+    );
+    assert!(l.abs() < 1e-9, "{l}");
+    check_params_gradient(
+        m.as_mut(),
+        &[("target", &tv)],
+        &p,
+        &[(0, 1, 0), (1, 1, 1), (2, 1, 2), (1, 0, 4)],
+    );
 }
 
 #[test]
 fn temporal_smoothness_penalises_change_between_pairs_with_an_exact_gradient() {
     let out = temp_dir("smooth");
-    let s = drift::SmoothnessSettings { weight: 2.0, pose: 1.0, angles: 0.5, translation: 0.3 };
+    let s = drift::SmoothnessSettings {
+        weight: 2.0,
+        pose: 1.0,
+        angles: 0.5,
+        translation: 0.3,
+        rotation: RotationLoss::Angles,
+    };
     let mut n = node::<drift::TemporalSmoothness>(&s, &out);
     let mut run = Run::new(Mode::Adapt, &out);
     // The same parameters in every frame: no change, no loss.
@@ -1067,6 +1153,26 @@ fn temporal_smoothness_penalises_change_between_pairs_with_an_exact_gradient() {
         &[],
         &q,
         &[(0, 0, 7), (1, 0, 7), (2, 0, 10), (1, 1, 1), (2, 2, 0)],
+    );
+    // The rotation's change as a matrix: the angles' jump at the Euler decomposition (the same
+    // rotation under other angles) is no change; the gradient is exact.
+    let mut m = node::<drift::TemporalSmoothness>(
+        &drift::SmoothnessSettings { rotation: RotationLoss::Matrix, ..s },
+        &out,
+    );
+    let pi = std::f32::consts::PI;
+    let mut twin = vec![truth()[0].clone(); 3];
+    let a = twin[0].angles;
+    twin[1].angles = [a[0] + pi, pi - a[1], a[2] + pi];
+    let lt = loss_of(&run.forward(m.as_mut(), &[("params", &Value::Params(twin))]).unwrap());
+    assert!(lt.abs() < 1e-9, "{lt}");
+    q[1].angles[0] += 0.3;
+    q[2].angles[2] -= 0.2;
+    check_params_gradient(
+        m.as_mut(),
+        &[],
+        &q,
+        &[(0, 1, 0), (1, 1, 0), (1, 1, 1), (2, 1, 2), (2, 0, 10)],
     );
 }
 

@@ -110,6 +110,14 @@ pub enum AngleForm {
     },
     /// `angle_i = atan2(z_sin_i, z_cos_i)` (two outputs per angle): unbounded, no wrap-around.
     SinCos,
+    /// The rotation itself in the continuous 6D form (Zhou et al. 2019): 6 outputs give two
+    /// vectors `a1 = (1, 0, 0) + z[0..3]`, `a2 = (0, -1, 0) + z[3..6]`, Gram-Schmidt makes the
+    /// rotation's first two columns (so `z = 0` is an upright body facing the camera), and the
+    /// angles are read off it. Unlike any three-angle form it has no singularity: the Euler
+    /// gimbal (`b = +-pi/2`, a body seen side-on) is an ordinary rotation here, and a gradient
+    /// with respect to the matrix ([`crate::Prediction::rotation_grad`]) reaches the outputs
+    /// without passing through the angles.
+    Rot6d,
 }
 
 /// How the body pose (23 joints) is produced from the raw outputs.

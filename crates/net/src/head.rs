@@ -1,12 +1,13 @@
 //! The output head: raw network outputs `z` to body and camera parameters, its vjp, and the
 //! supervised loss.
 //!
-//! Raw layout per sample: `[pose 69 (axis-angle) or 138 (6D) | betas 10 | angles 3 (bounded) or
-//! 6 (sin0, cos0, sin1, ..) | tx, ty | log focal]`.
+//! Raw layout per sample: `[pose 69 (axis-angle) or 138 (6D) | betas 10 | angles 3 (bounded),
+//! 6 (sin0, cos0, sin1, ..) or 6 (the rotation's two columns) | tx, ty | log focal]`.
 
 use serde::{Deserialize, Serialize};
 
 use crate::config::{AngleForm, OutputScaling, PoseForm};
+use mocap_camera::rotation::{euler_vjp, matrix_to_euler, matrix_to_euler_vjp};
 
 /// Body pose values: 23 joints in axis-angle.
 pub const BODY_POSE_DIM: usize = 69;
@@ -26,6 +27,14 @@ pub struct Prediction {
     pub trans: [f32; 2],
     /// Focal length, pixels.
     pub focal: f32,
+    /// In a gradient ([`PredictionGrad`]) only: d loss / d R (row-major) of the rotation
+    /// `R = Rx(a) Ry(b) Rz(c)`, for a loss defined on the matrix rather than on the angles (the
+    /// projection, a chordal distance). The head chains it into its own rotation outputs, so
+    /// a 6D head ([`crate::AngleForm::Rot6d`]) never meets the angles' gimbal; for the angle
+    /// forms it adds `euler_vjp(angles, rotation_grad)` to `angles`. Zero in a prediction and
+    /// not serialised.
+    #[serde(skip)]
+    pub rotation_grad: [[f32; 3]; 3],
 }
 
 impl Prediction {
@@ -37,11 +46,29 @@ impl Prediction {
             angles: [0.0; 3],
             trans: [0.0; 2],
             focal,
+            rotation_grad: [[0.0; 3]; 3],
         }
+    }
+
+    /// Moves [`Prediction::rotation_grad`] of this gradient into `angles` by the chain rule
+    /// through `R(angles)` (for predictors whose rotation is the three angles themselves).
+    ///
+    /// ```
+    /// use mocap_net::Prediction;
+    /// let mut g = Prediction::zeros(0.0);
+    /// g.rotation_grad[0][2] = 1.0; // loss = R[0][2] = sin b
+    /// g.fold_rotation_grad([0.3, 0.4, -1.0]);
+    /// assert!((g.angles[1] - 0.4f32.cos()).abs() < 1e-6 && g.rotation_grad == [[0.0; 3]; 3]);
+    /// ```
+    pub fn fold_rotation_grad(&mut self, angles: [f32; 3]) {
+        let d = euler_vjp(angles, &self.rotation_grad);
+        (0..3).for_each(|k| self.angles[k] += d[k]);
+        self.rotation_grad = [[0.0; 3]; 3];
     }
 }
 
-/// d loss / d [`Prediction`] for one sample (same layout; `focal` is d loss / d focal).
+/// d loss / d [`Prediction`] for one sample (same layout; `focal` is d loss / d focal, and
+/// [`Prediction::rotation_grad`] carries a gradient with respect to the rotation matrix).
 pub type PredictionGrad = Prediction;
 
 /// Weights of the supervised loss terms (each a mean of squared errors over its values; focal
@@ -71,7 +98,7 @@ impl Default for SupervisionWeights {
 pub(crate) fn raw_len(s: &OutputScaling) -> usize {
     let angles = match s.angles {
         AngleForm::Bounded { .. } => 3,
-        AngleForm::SinCos => 6,
+        AngleForm::SinCos | AngleForm::Rot6d => 6,
     };
     pose_raw_len(s) + NUM_BETAS + angles + 3
 }
@@ -101,11 +128,7 @@ fn scale3(a: f32, x: V3) -> V3 {
 
 /// Intermediate values of one joint's 6D -> rotation -> axis-angle map.
 struct Rot6dFwd {
-    a2: V3,
-    b: [V3; 3],
-    n1: f32,
-    n2: f32,
-    d: f32,
+    gs: GramSchmidt,
     /// Antisymmetric part (R21 - R12, R02 - R20, R10 - R01).
     w: V3,
     /// (trace - 1) / 2.
@@ -113,25 +136,70 @@ struct Rot6dFwd {
     theta: f32,
 }
 
+/// Gram-Schmidt of two vectors: the rotation with columns `b1 = a1 / |a1|`, `b2` (the part of
+/// `a2` orthogonal to `b1`, normalised) and `b3 = b1 x b2`, with what its vjp needs.
+struct GramSchmidt {
+    a2: V3,
+    /// The columns b1, b2, b3.
+    b: [V3; 3],
+    n1: f32,
+    n2: f32,
+    d: f32,
+}
+
+impl GramSchmidt {
+    fn new(a1: V3, a2: V3) -> Self {
+        let n1 = dot3(a1, a1).sqrt().max(1e-8);
+        let b1 = scale3(1.0 / n1, a1);
+        let d = dot3(b1, a2);
+        let u = axpy(-d, b1, a2);
+        let n2 = dot3(u, u).sqrt().max(1e-8);
+        let b2 = scale3(1.0 / n2, u);
+        Self { a2, b: [b1, b2, cross(b1, b2)], n1, n2, d }
+    }
+
+    /// The rotation, row-major: `R[i][j] = b_j[i]`.
+    fn matrix(&self) -> [[f32; 3]; 3] {
+        let b = &self.b;
+        [0, 1, 2].map(|i| [b[0][i], b[1][i], b[2][i]])
+    }
+
+    /// d loss / d (a1, a2) from d loss / d columns (`gb[j]` = d loss / d b_j).
+    fn vjp(&self, gb: &[V3; 3]) -> (V3, V3) {
+        let [b1, b2, _] = self.b;
+        // b3 = b1 x b2
+        let gb1 = axpy(1.0, cross(b2, gb[2]), gb[0]);
+        let gb2 = axpy(1.0, cross(gb[2], b1), gb[1]);
+        // b2 = u / n2
+        let gu = scale3(1.0 / self.n2, axpy(-dot3(b2, gb2), b2, gb2));
+        // u = a2 - (b1 . a2) b1
+        let b1_gu = dot3(b1, gu);
+        let ga2 = axpy(-b1_gu, b1, gu);
+        let gb1 = axpy(-b1_gu, self.a2, axpy(-self.d, gu, gb1));
+        // b1 = a1 / n1
+        let ga1 = scale3(1.0 / self.n1, axpy(-dot3(b1, gb1), b1, gb1));
+        (ga1, ga2)
+    }
+}
+
+/// The camera rotation of the 6D form ([`AngleForm::Rot6d`]): `z = 0` is `diag(1, -1, -1)`.
+fn camera_rot6d(z: &[f32]) -> GramSchmidt {
+    GramSchmidt::new([1.0 + z[0], z[1], z[2]], [z[3], -1.0 + z[4], z[5]])
+}
+
 fn rot6d_forward(z: &[f32], scale: f32) -> (V3, Rot6dFwd) {
     let a1 = [1.0 + scale * z[0], scale * z[1], scale * z[2]];
     let a2 = [scale * z[3], 1.0 + scale * z[4], scale * z[5]];
-    let n1 = dot3(a1, a1).sqrt().max(1e-8);
-    let b1 = scale3(1.0 / n1, a1);
-    let d = dot3(b1, a2);
-    let u = axpy(-d, b1, a2);
-    let n2 = dot3(u, u).sqrt().max(1e-8);
-    let b2 = scale3(1.0 / n2, u);
-    let b3 = cross(b1, b2);
-    // R has columns b1, b2, b3: R[i][j] = b_j[i].
-    let r = |i: usize, j: usize| [b1, b2, b3][j][i];
+    let gs = GramSchmidt::new(a1, a2);
+    let m = gs.matrix();
+    let r = |i: usize, j: usize| m[i][j];
     let w = [r(2, 1) - r(1, 2), r(0, 2) - r(2, 0), r(1, 0) - r(0, 1)];
     let c = 0.5 * (r(0, 0) + r(1, 1) + r(2, 2) - 1.0);
     let m = dot3(w, w).sqrt();
     let theta = (0.5 * m).atan2(c);
     let k = if m > 1e-6 { theta / m } else { 0.5 / c.max(1e-6) };
     let aa = scale3(k, w);
-    (aa, Rot6dFwd { a2, b: [b1, b2, b3], n1, n2, d, w, c, theta })
+    (aa, Rot6dFwd { gs, w, c, theta })
 }
 
 /// vjp of [`rot6d_forward`]: d loss / d z (6 values) from d loss / d axis-angle.
@@ -162,18 +230,7 @@ fn rot6d_vjp(f: &Rot6dFwd, g: V3, scale: f32, dz: &mut [f32]) {
     for (j, col) in gb.iter_mut().enumerate() {
         col[j] += 0.5 * gc;
     }
-    let [b1, b2, _] = f.b;
-    // b3 = b1 x b2
-    let gb1 = axpy(1.0, cross(b2, gb[2]), gb[0]);
-    let gb2 = axpy(1.0, cross(gb[2], b1), gb[1]);
-    // b2 = u / n2
-    let gu = scale3(1.0 / f.n2, axpy(-dot3(b2, gb2), b2, gb2));
-    // u = a2 - (b1 . a2) b1
-    let b1_gu = dot3(b1, gu);
-    let ga2 = axpy(-b1_gu, b1, gu);
-    let gb1 = axpy(-b1_gu, f.a2, axpy(-f.d, gu, gb1));
-    // b1 = a1 / n1
-    let ga1 = scale3(1.0 / f.n1, axpy(-dot3(b1, gb1), b1, gb1));
+    let (ga1, ga2) = f.gs.vjp(&gb);
     for i in 0..3 {
         dz[i] = scale * ga1[i];
         dz[3 + i] = scale * ga2[i];
@@ -206,10 +263,14 @@ pub(crate) fn decode(s: &OutputScaling, z: &[f32]) -> Prediction {
             }
             o += 6;
         }
+        AngleForm::Rot6d => {
+            angles = matrix_to_euler(&camera_rot6d(&z[o..o + 6]).matrix());
+            o += 6;
+        }
     }
     let trans = [z[o] * s.trans, z[o + 1] * s.trans];
     let focal = s.focal_nominal * (s.focal_log_scale * z[o + 2]).exp();
-    Prediction { pose, betas, angles, trans, focal }
+    Prediction { pose, betas, angles, trans, focal, rotation_grad: [[0.0; 3]; 3] }
 }
 
 /// vjp of [`decode`]: writes d loss / d z for one sample given d loss / d prediction.
@@ -237,21 +298,43 @@ pub(crate) fn decode_vjp(s: &OutputScaling, z: &[f32], g: &PredictionGrad, dz: &
         *d = v * s.betas;
     }
     o += NUM_BETAS;
+    // The angle forms take the matrix gradient through R(angles); the 6D form takes the angle
+    // gradient through the angles' read-out of its matrix.
+    let euler_grad = |angles: [f32; 3]| {
+        let d = euler_vjp(angles, &g.rotation_grad);
+        [0, 1, 2].map(|k| g.angles[k] + d[k])
+    };
     match s.angles {
         AngleForm::Bounded { max } => {
+            let angles = [0, 1, 2].map(|i| max[i] * z[o + i].tanh());
+            let ga = euler_grad(angles);
             for i in 0..3 {
                 let t = z[o + i].tanh();
-                dz[o + i] = g.angles[i] * max[i] * (1.0 - t * t);
+                dz[o + i] = ga[i] * max[i] * (1.0 - t * t);
             }
             o += 3;
         }
         AngleForm::SinCos => {
+            let angles = [0, 1, 2].map(|i| z[o + 2 * i].atan2(z[o + 2 * i + 1]));
+            let ga = euler_grad(angles);
             for i in 0..3 {
                 let (sn, cs) = (z[o + 2 * i], z[o + 2 * i + 1]);
                 let r2 = (sn * sn + cs * cs).max(1e-12);
-                dz[o + 2 * i] = g.angles[i] * cs / r2;
-                dz[o + 2 * i + 1] = -g.angles[i] * sn / r2;
+                dz[o + 2 * i] = ga[i] * cs / r2;
+                dz[o + 2 * i + 1] = -ga[i] * sn / r2;
             }
+            o += 6;
+        }
+        AngleForm::Rot6d => {
+            let gs = camera_rot6d(&z[o..o + 6]);
+            let m = gs.matrix();
+            let from_angles = matrix_to_euler_vjp(&m, g.angles);
+            // d loss / d R[i][j] is d loss / d (column j)[i].
+            let gb =
+                [0, 1, 2].map(|j| [0, 1, 2].map(|i| g.rotation_grad[i][j] + from_angles[i][j]));
+            let (ga1, ga2) = gs.vjp(&gb);
+            dz[o..o + 3].copy_from_slice(&ga1);
+            dz[o + 3..o + 6].copy_from_slice(&ga2);
             o += 6;
         }
     }
@@ -309,10 +392,17 @@ mod tests {
         }
         g.angles = [0.7, -0.2, 0.4];
         g.trans = [-0.5, 0.9];
+        g.rotation_grad = [[0.3, -0.8, 0.1], [0.5, 0.2, -0.6], [-0.4, 0.9, 0.7]];
         let lin = |z: &[f64]| -> f64 {
             let zf: Vec<f32> = z.iter().map(|v| *v as f32).collect();
             let p = decode(s, &zf);
-            let mut acc = 0.0f64;
+            let r = mocap_camera::euler_to_matrix(p.angles.map(f64::from));
+            let mut acc: f64 = r
+                .iter()
+                .flatten()
+                .zip(g.rotation_grad.iter().flatten())
+                .map(|(a, b)| a * f64::from(*b))
+                .sum();
             for (a, b) in p.pose.iter().zip(&g.pose) {
                 acc += (*a as f64) * (*b as f64);
             }
@@ -356,6 +446,47 @@ mod tests {
             trans: 0.3,
             ..OutputScaling::default()
         });
+        fd_check(&OutputScaling { angles: AngleForm::Rot6d, ..OutputScaling::default() });
+    }
+
+    /// The 6D camera rotation: `z = 0` is an upright body facing the camera, and at the Euler
+    /// gimbal (a body seen side-on, `b = pi/2`) a matrix gradient still reaches the outputs
+    /// exactly (d / d z of `sum G . R(z)` against central differences).
+    #[test]
+    fn rot6d_camera_rotation_is_upright_at_zero_and_smooth_at_the_gimbal() {
+        let s = OutputScaling { angles: AngleForm::Rot6d, ..OutputScaling::default() };
+        let n = raw_len(&s);
+        let o = BODY_POSE_DIM + NUM_BETAS;
+        let p = decode(&s, &vec![0.0; n]);
+        assert!((p.angles[0].abs() - std::f32::consts::PI).abs() < 1e-6, "{:?}", p.angles);
+        assert!(p.angles[1].abs() < 1e-6 && p.angles[2].abs() < 1e-6, "{:?}", p.angles);
+        // Side-on: R = Rx(pi) Ry(pi/2), columns b1 = (0, 0, 1), b2 = (0, -1, 0).
+        let mut z = vec![0.0f32; n];
+        z[o..o + 6].copy_from_slice(&[-1.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
+        let p = decode(&s, &z);
+        assert!((p.angles[1] - std::f32::consts::FRAC_PI_2).abs() < 1e-3, "{:?}", p.angles);
+        let mut g = Prediction::zeros(0.0);
+        g.rotation_grad = [[0.3, -0.8, 0.1], [0.5, 0.2, -0.6], [-0.4, 0.9, 0.7]];
+        let mut dz = vec![0.0f32; n];
+        decode_vjp(&s, &z, &g, &mut dz);
+        let lin = |z: &[f32]| -> f64 {
+            let m = camera_rot6d(&z[o..o + 6]).matrix();
+            (0..9)
+                .map(|k| f64::from(m[k / 3][k % 3]) * f64::from(g.rotation_grad[k / 3][k % 3]))
+                .sum()
+        };
+        for k in o..o + 6 {
+            let h = 1e-3;
+            let (mut a, mut b) = (z.clone(), z.clone());
+            a[k] += h;
+            b[k] -= h;
+            let fd = (lin(&a) - lin(&b)) / (2.0 * f64::from(h));
+            assert!(
+                dz[k].is_finite() && (fd - f64::from(dz[k])).abs() < 2e-3,
+                "{k}: {fd} {}",
+                dz[k]
+            );
+        }
     }
 
     /// Rodrigues' formula in f64.

@@ -301,6 +301,7 @@ mod tests {
             angles: [0.3, -1.1, 0.2],
             trans: [0.15, -0.05],
             focal: 500.0,
+            rotation_grad: [[0.0; 3]; 3],
         };
         for known_focal in [None, Some(600.0)] {
             let m = sequence_motion(&[(&p, &crop)], &model, 5.0, known_focal, 30.0).unwrap();

@@ -21,6 +21,7 @@ use crate::layout::{from_flat, to_flat, FLAT, FOCAL, GROUPS};
 use crate::ports::{Grad, Grads, Inputs, Outputs, Port, PortType as T, Value};
 use crate::registry::{BuildContext, Built, NodeDef, Role, SettingsProblem, Trainable};
 use crate::sample::Params;
+use mocap_camera::euler_to_matrix;
 use serde::Deserialize;
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -123,6 +124,10 @@ pub struct AnchorSettings {
     /// Focal length (as its logarithm).
     #[serde(default = "small")]
     pub focal: f32,
+    /// How the rotations are compared (`Angles` by default; `Matrix`: the squared chordal
+    /// distance, as [`ParameterSupervision`](super::losses::ParameterSupervision)'s).
+    #[serde(default)]
+    pub rotation: RotationLoss,
 }
 
 fn shape_weight() -> f32 {
@@ -143,7 +148,7 @@ impl NodeDef for ParameterAnchor {
     const NAME: &'static str = "ParameterAnchor";
     const DOC: &'static str = "Weighted squared error of the parameters to a target's (e.g. a Teacher's predictions): an anchor against drift.";
     const SETTINGS: &'static str =
-        "`weight`, group weights `pose`, `shape`, `angles`, `translation`, `focal` (as ParameterSupervision)";
+        "`weight`, group weights `pose`, `shape`, `angles`, `translation`, `focal`, `rotation` (Angles, Matrix; as ParameterSupervision)";
     const ROLE: Role = Role::Loss;
     const INPUTS: &'static [Port] = &[PARAMS, TARGET];
     const OUTPUTS: &'static [Port] = &[LOSS];
@@ -166,7 +171,7 @@ impl NodeDef for ParameterAnchor {
             angles: g.angles,
             translation: g.translation,
             focal: g.focal,
-            rotation: RotationLoss::Angles,
+            rotation: g.rotation,
         });
         Ok(Built::Node(Box::new(AnchorNode { weight: s.weight, sup })))
     }
@@ -224,6 +229,11 @@ pub struct SmoothnessSettings {
     /// Weight of the translation's squared change.
     #[serde(default)]
     pub translation: f32,
+    /// How the rotation's change is measured: `Angles` (the default, the angles' wrapped
+    /// differences) or `Matrix` (`|R_a - R_b|^2`, which does not jump where the Euler angles
+    /// do), weighted by `angles`.
+    #[serde(default)]
+    pub rotation: RotationLoss,
 }
 
 /// Squared change of the predictions between consecutive frames.
@@ -234,7 +244,8 @@ impl NodeDef for TemporalSmoothness {
     const NAME: &'static str = "TemporalSmoothness";
     const DOC: &'static str =
         "Weighted squared change of pose, angles and translation between consecutive frames.";
-    const SETTINGS: &'static str = "`weight`, `pose` (1), `angles` (1), `translation` (0)";
+    const SETTINGS: &'static str =
+        "`weight`, `pose` (1), `angles` (1), `translation` (0), `rotation` (Angles, Matrix)";
     const ROLE: Role = Role::Loss;
     const INPUTS: &'static [Port] = &[PARAMS];
     const OUTPUTS: &'static [Port] = &[LOSS];
@@ -272,20 +283,35 @@ impl Node for SmoothnessNode {
     fn forward(&mut self, step: &mut Step<'_>, inputs: &Inputs<'_>) -> Result<Outputs, GraphError> {
         let params = inputs.params(&PARAMS)?;
         let mut w = vec![0.0f32; FLAT];
+        let matrix = self.s.rotation == RotationLoss::Matrix;
         w[GROUPS.pose.clone()].fill(self.s.pose);
-        w[GROUPS.angles.clone()].fill(self.s.angles);
+        w[GROUPS.angles.clone()].fill(if matrix { 0.0 } else { self.s.angles });
         w[GROUPS.trans.clone()].fill(self.s.translation);
         let flat: Vec<Vec<f32>> = params.iter().map(to_flat).collect();
         let mut grad = vec![vec![0.0f32; FLAT]; params.len()];
         let n = step.pairs.len();
         let scale = if n == 0 { 0.0 } else { f64::from(self.s.weight) / n as f64 };
         let mut total = 0.0f64;
+        let rotations: Vec<_> = params.iter().map(|p| euler_to_matrix(p.angles)).collect();
+        let mut rotation_grad = vec![[[0.0f32; 3]; 3]; params.len()];
         for &(a, b) in step.pairs {
             if a >= flat.len() || b >= flat.len() {
                 return Err(GraphError::Input {
                     port: PARAMS.name,
                     problem: "has fewer entries than the step's frame pairs index",
                 });
+            }
+            if matrix && self.s.angles != 0.0 {
+                let wr = self.s.angles;
+                for i in 0..3 {
+                    for j in 0..3 {
+                        let d = rotations[a][i][j] - rotations[b][i][j];
+                        total += f64::from(wr) * f64::from(d) * f64::from(d);
+                        let g = (2.0 * scale) as f32 * wr * d;
+                        rotation_grad[a][i][j] += g;
+                        rotation_grad[b][i][j] -= g;
+                    }
+                }
             }
             for k in 0..FLAT {
                 if w[k] == 0.0 {
@@ -305,10 +331,12 @@ impl Node for SmoothnessNode {
         self.grad = grad
             .iter()
             .zip(params)
-            .map(|(g, p)| {
+            .zip(rotation_grad)
+            .map(|((g, p), rg)| {
                 let mut gp = from_flat(g);
                 // No focal term; from_flat exponentiates the (zero) log-focal entry.
                 gp.focal = g[FOCAL] / p.focal.max(1e-3);
+                gp.rotation_grad = rg;
                 gp
             })
             .collect();

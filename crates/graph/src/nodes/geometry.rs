@@ -345,7 +345,12 @@ impl Node for CameraNode {
                 let r = i * per..(i + 1) * per;
                 let mut add = |g: mocap_camera::CameraGrad| {
                     let q = &mut gp[i];
-                    (0..3).for_each(|k| q.angles[k] += g.angles[k]);
+                    // d loss / d R: each predictor chains it through its own rotation form.
+                    for (a, b) in
+                        q.rotation_grad.iter_mut().flatten().zip(g.rotation.iter().flatten())
+                    {
+                        *a += b;
+                    }
                     q.trans[0] += g.tx;
                     q.trans[1] += g.ty;
                     q.focal += self.focal_grad(&g, p, &c.crop);
@@ -435,6 +440,7 @@ mod tests {
             angles: [3.0, 0.4, -0.1],
             trans: [0.05, -0.1],
             focal: 180.0,
+            rotation_grad: [[0.0; 3]; 3],
         }
     }
 

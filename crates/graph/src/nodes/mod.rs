@@ -23,7 +23,9 @@ pub use losses::{
     KeypointLossSettings, MotionLossSettings, RotationLoss, SegmentationLossSettings,
     SupervisionSettings,
 };
-pub use predictors::{FreeInit, FreeParametersSettings, NetPreset, RegressorSettings};
+pub use predictors::{
+    FreeInit, FreeParametersSettings, NetPreset, RegressorSettings, RotationOutput,
+};
 pub use sinks::WriterSettings;
 pub use source::{
     Evidence, SurrealSettings, SyntheticPreset, SyntheticSettings, VideoFolderSettings,

@@ -72,6 +72,30 @@ pub struct RegressorSettings {
     /// checkpoint of a sibling run folder.
     #[serde(default)]
     pub checkpoint: Option<PathBuf>,
+    /// The camera rotation's output form of a new network (`Angles` when unset). A checkpoint
+    /// keeps the form it was trained with; naming another one is an error.
+    #[serde(default)]
+    pub rotation: Option<RotationOutput>,
+}
+
+/// How the regressor outputs the camera rotation (the global orientation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum RotationOutput {
+    /// The three Euler angles, each as a (sin, cos) pair: the paper's output. Continuous in
+    /// each angle, but the angles themselves jump at the gimbal, a body seen side-on.
+    Angles,
+    /// The rotation's first two columns (the continuous 6D form of Zhou et al. 2019): no
+    /// singularity anywhere; losses on the rotation reach it through the matrix.
+    SixD,
+}
+
+impl RotationOutput {
+    fn angle_form(self) -> mocap_net::AngleForm {
+        match self {
+            RotationOutput::Angles => mocap_net::AngleForm::SinCos,
+            RotationOutput::SixD => mocap_net::AngleForm::Rot6d,
+        }
+    }
 }
 
 /// The crops' RGB planes.
@@ -88,7 +112,7 @@ impl NodeDef for Regressor {
     const DOC: &'static str =
         "The CNN: crop RGB and keypoint heat maps in, SMPL and camera parameters out.";
     const SETTINGS: &'static str =
-        "`preset` (Paper, Light, Tiny), `checkpoint` (path, or `\"@stage\"` for a sibling run's)";
+        "`preset` (Paper, Light, Tiny), `checkpoint` (path, or `\"@stage\"` for a sibling run's), `rotation` of a new network (Angles: sin/cos Euler angles, the default; SixD: the continuous 6D form)";
     const ROLE: Role = Role::Predictor(Trainable::Network);
     const INPUTS: &'static [Port] = &[IMAGE, HEATMAPS];
     const OUTPUTS: &'static [Port] = &[PARAMS];
@@ -126,7 +150,7 @@ impl RegressorNode {
                 cfg.input.heatmaps = crate::sample::HEATMAPS;
                 cfg.seed = seed;
                 // Upright people have a ~ pi: an unbounded angle form avoids tanh's bound there.
-                cfg.output.angles = mocap_net::AngleForm::SinCos;
+                cfg.output.angles = s.rotation.unwrap_or(RotationOutput::Angles).angle_form();
                 cfg.output.focal_nominal = 300.0;
                 mocap_net::Regressor::new(cfg).context("building the regressor")?
             }
@@ -142,6 +166,16 @@ impl RegressorNode {
                     preset_setting(net.config().preset),
                     preset_setting(net.config().preset),
                     s.preset
+                )));
+            }
+        }
+        if let (Some(path), Some(form)) = (&checkpoint, s.rotation) {
+            let held = net.config().output.angles;
+            if held != form.angle_form() {
+                return Err(GraphError::Invalid(format!(
+                    "the regressor is set to `rotation: {form:?}` but its checkpoint {} holds \
+                     the rotation form {held:?} (leave `rotation` out to use the checkpoint's)",
+                    path.display()
                 )));
             }
         }
@@ -409,6 +443,9 @@ impl Node for FreeParametersNode {
         let Some(Grad::Params(g)) = grads.get(PARAMS.name) else { return Ok(Vec::new()) };
         for (f, gp) in step.frames.iter().zip(g) {
             let Some((flat, st)) = self.frames.get_mut(&f.frame) else { continue };
+            // The free rotation is the three angles: the matrix gradient goes through R(angles).
+            let mut gp = gp.clone();
+            gp.fold_rotation_grad(from_flat(flat).angles);
             let mut gf = to_flat(&Params { focal: 1.0, ..gp.clone() });
             // d / d ln f = f d / d f.
             gf[FOCAL] = gp.focal * flat[FOCAL].exp();
