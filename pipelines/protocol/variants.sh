@@ -37,4 +37,13 @@ VARIANTS=(
   # Stronger anchors (added with the lower rates above, for the same reason).
   "drift_a1_s1_i200p2 drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=1.0 smooth.weight=1.0"
   "drift_a10_s1_i200p2 drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=10.0 smooth.weight=1.0"
+  # A linear warm-up of the rate over the first 50 of 200 steps (added when Figure 3 showed the
+  # error rising over Adam's first ~30 steps and falling back after), for each loss set.
+  "kpt_i200p2_warm50 selfsup_kpt.ron schedule.iterations=200 schedule.pairs_per_batch=2 schedule.warmup=50"
+  "seg_w10_trunc8_i200p2_warm50 selfsup_kpt_seg.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) schedule.warmup=50"
+  "all_trunc8_m0.5_i200p2_warm50 selfsup_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=0.5 schedule.warmup=50"
+  # The anchor and the smoothness comparing rotations as matrices (added with the 6D rotation
+  # output, whose angles are read off a matrix: their differences jump at side-on bodies).
+  "drift_a1_s1_i200p2_matrix drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=1.0 smooth.weight=1.0 anchor.rotation=Matrix smooth.rotation=Matrix"
+  "drift_a10_s1_i200p2_matrix drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=10.0 smooth.weight=1.0 anchor.rotation=Matrix smooth.rotation=Matrix"
 )

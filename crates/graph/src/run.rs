@@ -19,7 +19,7 @@ use crate::folder::{clean_temporaries, remove_stale_outputs, FolderLock, RUN_SUB
 use crate::metrics::{markdown_table, MethodMetrics};
 use crate::nodes::{FrameId, Mode, SinkState, Step};
 use crate::sample::{Sample, SequenceSamples};
-use crate::schema::{cosine_learning_rate, BatchNormMode, OptimizerSetting, Schedule};
+use crate::schema::{cosine_learning_rate, warmup_rate, BatchNormMode, OptimizerSetting, Schedule};
 use crate::sources::SourceOptions;
 pub use crate::writers::Curve;
 use crate::writers::{plot, write_atomic, write_json};
@@ -267,7 +267,14 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
                 "a Train schedule takes exactly one of `epochs` and `steps`".into(),
             ))
         }
-        Schedule::Adapt { iterations, learning_rate, pairs_per_batch, batchnorm, optimizer } => {
+        Schedule::Adapt {
+            iterations,
+            learning_rate,
+            pairs_per_batch,
+            batchnorm,
+            optimizer,
+            warmup,
+        } => {
             let bn = match batchnorm {
                 BatchNormMode::Frozen => BnMode::Frozen,
                 BatchNormMode::Batch => BnMode::BatchStats,
@@ -275,6 +282,7 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             let fit = Fit {
                 iterations: *iterations,
                 learning_rate: *learning_rate,
+                warmup: *warmup,
                 optimizer: *optimizer,
                 mode: Mode::Adapt,
                 bn,
@@ -287,10 +295,11 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
             pb.finish_and_clear();
             "Adapt"
         }
-        Schedule::Optimize { iterations, learning_rate, optimizer } => {
+        Schedule::Optimize { iterations, learning_rate, optimizer, warmup } => {
             let fit = Fit {
                 iterations: *iterations,
                 learning_rate: *learning_rate,
+                warmup: *warmup,
                 optimizer: *optimizer,
                 mode: Mode::Optimize,
                 bn: BnMode::Frozen,
@@ -330,6 +339,8 @@ pub fn run_pipeline(p: &Pipeline, out: &Path, opts: &RunOptions) -> Result<RunSu
 struct Fit {
     iterations: usize,
     learning_rate: f32,
+    /// Steps of the linear warm-up ([`warmup_rate`]).
+    warmup: usize,
     optimizer: OptimizerSetting,
     mode: Mode,
     bn: BnMode,
@@ -462,7 +473,6 @@ impl Run<'_> {
         let seed = self.sequence_seed(seq.index);
         self.graph.begin_sequence(seed)?;
         let mut rng = Rng::new(seed);
-        let optimizer = fit.optimizer.with_rate(fit.learning_rate);
         let t_max = seq.frames.len().saturating_sub(1).max(1);
         let all_pairs: Vec<(usize, usize)> =
             (0..seq.frames.len().saturating_sub(1)).map(|t| (t, t + 1)).collect();
@@ -483,6 +493,7 @@ impl Run<'_> {
                 None => (Cow::Borrowed(seq.frames.as_slice()), Cow::Borrowed(all_pairs.as_slice())),
             };
             let frame_ids = ids(&samples);
+            let optimizer = fit.optimizer.with_rate(warmup_rate(fit.learning_rate, fit.warmup, it));
             let mut step = Step {
                 frames: &frame_ids,
                 pairs: &pairs,

@@ -158,6 +158,10 @@ pub enum Schedule {
         /// descent (see [`OptimizerSetting`]).
         #[serde(default)]
         optimizer: OptimizerSetting,
+        /// Steps over which the rate rises linearly to `learning_rate` ([`warmup_rate`]);
+        /// 0 (the default) starts at the full rate.
+        #[serde(default)]
+        warmup: usize,
     },
     /// Direct optimisation of free parameters with the same losses.
     Optimize {
@@ -168,6 +172,10 @@ pub enum Schedule {
         /// Update rule: `Adam` (default) or `Sgd(momentum: ..)` (see [`OptimizerSetting`]).
         #[serde(default)]
         optimizer: OptimizerSetting,
+        /// Steps over which the rate rises linearly to `learning_rate` ([`warmup_rate`]);
+        /// 0 (the default) starts at the full rate.
+        #[serde(default)]
+        warmup: usize,
     },
     /// Forward only: metrics and writers.
     Evaluate,
@@ -233,6 +241,26 @@ pub fn cosine_learning_rate(start: f32, end: f32, step: usize, total: usize) -> 
     let x = (step.min(total - 1) as f64) / ((total - 1) as f64);
     let w = 0.5 * (1.0 + (std::f64::consts::PI * x).cos());
     (end as f64 + (start as f64 - end as f64) * w) as f32
+}
+
+/// The learning rate of step `step` (0-based) under a linear warm-up over `warmup` steps:
+/// `rate (step + 1) / warmup` for the first `warmup` steps, `rate` after (and always when
+/// `warmup` is 0). Adam moves each weight by about its rate from the first step on, before its
+/// moment estimates mean much; a warm-up keeps those first steps short.
+///
+/// ```
+/// use mocap_graph::schema::warmup_rate;
+/// assert_eq!(warmup_rate(1e-4, 0, 0), 1e-4);
+/// assert_eq!(warmup_rate(1e-4, 4, 0), 2.5e-5);
+/// assert_eq!(warmup_rate(1e-4, 4, 3), 1e-4);
+/// assert_eq!(warmup_rate(1e-4, 4, 10), 1e-4);
+/// ```
+pub fn warmup_rate(rate: f32, warmup: usize, step: usize) -> f32 {
+    if step >= warmup {
+        rate
+    } else {
+        (f64::from(rate) * (step + 1) as f64 / warmup as f64) as f32
+    }
 }
 
 #[cfg(test)]

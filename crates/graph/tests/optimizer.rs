@@ -80,3 +80,19 @@ fn optimize_takes_the_setting_too() {
     assert_eq!(default, with_free(&format!("{opt}, optimizer: Adam)"), "adam"));
     assert_ne!(default, with_free(&format!("{opt}, optimizer: Sgd(momentum: 0.5))"), "sgd"));
 }
+
+#[test]
+fn a_warm_up_of_zero_is_the_default_and_a_warm_up_changes_the_first_steps() {
+    let adapt = "Adapt(iterations: 3, learning_rate: 1e-3, pairs_per_batch: 1";
+    let default = run(&format!("{adapt})"), "warm-default");
+    assert_eq!(
+        default,
+        run(&format!("{adapt}, warmup: 0)"), "warm-0"),
+        "warmup 0 must be no warm-up"
+    );
+    assert_ne!(
+        default,
+        run(&format!("{adapt}, warmup: 3)"), "warm-3"),
+        "the warm-up changed nothing"
+    );
+}
