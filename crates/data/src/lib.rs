@@ -11,7 +11,7 @@
 //!   mapping to SMPL joints;
 //! - [`crops`]: person boxes from keypoints and masks, smoothed square crops;
 //! - [`detections`]: keypoint JSON of those detectors and one-person track selection;
-//! - [`format`]: the documented dataset format (`FORMAT.md`): PNG frames, masks, part labels,
+//! - [`format`](mod@format): the documented dataset format (`FORMAT.md`): PNG frames, masks, part labels,
 //!   depth, `.flo` flow, OpenPose JSON, ground truth as `sequence.json` and `sequence.npz`;
 //! - [`generate`]: the ray-cast sequence generator (RGB, mask, parts, depth, exact flow,
 //!   crops, presets, a crossbeam worker pool, contact sheets);

@@ -12,7 +12,7 @@
 //! * **AMASS-style `.npz`** ([`write_amass`]): `poses`, `trans`, `betas`, `gender`,
 //!   `mocap_framerate` ([`amass`]).
 //!
-//! [`smooth`] removes jitter (Savitzky-Golay or One Euro on quaternions and translation);
+//! [`smooth`](mod@smooth) removes jitter (Savitzky-Golay or One Euro on quaternions and translation);
 //! [`metrics`] measures it (mean joint acceleration) and the error against ground truth.
 //!
 //! Every writer validates first (lengths, NaN or infinite values, settings: typed

@@ -58,7 +58,7 @@ impl CurveAcc {
     }
 }
 
-/// What a [`Recorder`] has recorded, as a training checkpoint keeps it (so that a resumed run
+/// What a `Recorder` has recorded, as a training checkpoint keeps it (so that a resumed run
 /// reports the curves of the whole run, and a rerun of a finished one its final losses).
 /// Sums are written as `null` when not finite (JSON has no NaN) and read back as NaN.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

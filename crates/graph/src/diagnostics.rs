@@ -25,7 +25,7 @@ fn groups() -> [(&'static str, std::ops::Range<usize>); 6] {
     ]
 }
 
-/// One loss node's gradient at one step (see [`RunOptions::diagnose`]).
+/// One loss node's gradient at one step (see [`crate::RunOptions::diagnose`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Diagnostic {
     /// Sequence index.

@@ -1,4 +1,4 @@
-//! The runner: builds the nodes of a validated pipeline ([`crate::engine`]) and executes its
+//! The runner: builds the nodes of a validated pipeline (`engine.rs`) and executes its
 //! schedule (Train, Adapt, Optimize, Evaluate), then writes the run's outputs.
 //!
 //! Per step the nodes run in topological order (forward); then, when the schedule optimises

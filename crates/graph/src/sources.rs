@@ -126,9 +126,9 @@ pub fn spawn(
 /// `None`) on `workers` threads and delivers them **in index order** over a bounded channel.
 ///
 /// Worker `w` makes the indices `first + w, first + w + workers, ...` into a channel of its own
-/// holding at most [`AHEAD`] sequences; a merging thread takes from the workers' channels in
+/// holding at most `AHEAD` sequences; a merging thread takes from the workers' channels in
 /// turn. So the stream's order (and anything computed from it) does not depend on the number
-/// of workers or their timing, while every worker runs up to [`AHEAD`] sequences ahead of the
+/// of workers or their timing, while every worker runs up to `AHEAD` sequences ahead of the
 /// consumer. Each worker runs `make` inside a one-thread rayon pool, so its data-parallel
 /// loops do not compete with the consumer's pool. The stream ends after the first error (which
 /// it delivers); dropping the receiver stops every thread.

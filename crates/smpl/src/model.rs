@@ -8,7 +8,7 @@ pub const NUM_POSE_BLEND: usize = 9 * (NUM_JOINTS - 1);
 
 /// The raw arrays of an SMPL-format model, in the layouts of the SMPL files (all row-major).
 ///
-/// This is what loaders produce and what [`BodyModel::new`] validates. `V` is the number of
+/// This is what loaders produce and what [`crate::BodyModel::new`] validates. `V` is the number of
 /// vertices, `NB` the number of shape components kept.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModelData {
