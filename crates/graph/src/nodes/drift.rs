@@ -292,7 +292,12 @@ impl Node for SmoothnessNode {
         let n = step.pairs.len();
         let scale = if n == 0 { 0.0 } else { f64::from(self.s.weight) / n as f64 };
         let mut total = 0.0f64;
-        let rotations: Vec<_> = params.iter().map(|p| euler_to_matrix(p.angles)).collect();
+        // The matrices only when the rotation's change is measured on them.
+        let rotations: Vec<_> = if matrix {
+            params.iter().map(|p| euler_to_matrix(p.angles)).collect()
+        } else {
+            Vec::new()
+        };
         let mut rotation_grad = vec![[[0.0f32; 3]; 3]; params.len()];
         for &(a, b) in step.pairs {
             if a >= flat.len() || b >= flat.len() {
