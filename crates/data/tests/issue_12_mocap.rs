@@ -7,7 +7,9 @@
 
 use mocap_data::generate::{FrameMode, Generator, GeneratorConfig, MotionSource, Preset};
 use mocap_data::mocap::bvh::{Bvh, BvhJoint, Channel};
-use mocap_data::mocap::library::{augment, ClipSplit, MocapLibrary, MocapSettings, Split};
+use mocap_data::mocap::library::{
+    augment, ClipSplit, MocapDraw, MocapLibrary, MocapSettings, Split, ARM_JOINTS,
+};
 use mocap_data::mocap::retarget::{smpl_skeleton, JointMap, Retargeter};
 use mocap_data::mocap::{deepmimic, forward_kinematics, read_clip, ClipPose, MocapError};
 use mocap_data::rng::Rng;
@@ -544,6 +546,46 @@ fn splits_are_disjoint_by_clip() {
     used.sort();
     used.dedup();
     assert_eq!(used.len(), 3);
+}
+
+#[test]
+fn recombined_arms_come_from_a_second_draw_and_the_rest_is_unchanged() {
+    // The train split of the fixture folder is one clip: the donor is another moment of it.
+    let plain = MocapSettings { dir: fixture(""), mirror: 0.0, max_yaw: 0.0, ..Default::default() };
+    let mixed = MocapSettings { recombine_arms: 1.0, ..plain.clone() };
+    let (a, b) = (MocapLibrary::open(&plain).unwrap(), MocapLibrary::open(&mixed).unwrap());
+    let rest = rest_joints(&[0.5, -0.3]);
+    let mut differs = false;
+    for seed in 0..6 {
+        let (fa, da) = a.sample(&mut Rng::new(seed), &rest, 30.0, 8).unwrap();
+        let (fb, db) = b.sample(&mut Rng::new(seed), &rest, 30.0, 8).unwrap();
+        assert_eq!(da.arms_from, None);
+        let (donor, start) = db.arms_from.clone().unwrap();
+        assert_eq!(MocapDraw { arms_from: None, ..db.clone() }, da);
+        // The body, root and placement are the plain draw's, bit for bit.
+        for (x, y) in fa.iter().zip(&fb) {
+            assert_eq!(x.transl, y.transl);
+            for j in (0..NUM_JOINTS).filter(|j| !ARM_JOINTS.contains(j)) {
+                assert_eq!(x.pose[3 * j..3 * j + 3], y.pose[3 * j..3 * j + 3], "joint {j}");
+            }
+        }
+        // The arms are the donor's at its own start (same speed).
+        let (clip, map) = b.clips().iter().find(|(c, _)| c.name == donor).unwrap();
+        let times: Vec<f64> = (0..8).map(|i| start + i as f64 * da.speed / 30.0).collect();
+        let want =
+            Retargeter::new(map, &clip.skeleton, &rest).unwrap().retarget(clip, &times).frames;
+        for (y, w) in fb.iter().zip(&want) {
+            for &j in &ARM_JOINTS {
+                assert_eq!(y.pose[3 * j..3 * j + 3], w.pose[3 * j..3 * j + 3], "arm joint {j}");
+            }
+        }
+        differs |= fa.iter().zip(&fb).any(|(x, y)| x.pose != y.pose);
+    }
+    assert!(differs, "recombination changed no arm");
+    // A probability outside [0, 1] is refused, naming the setting.
+    let bad = MocapSettings { recombine_arms: 1.5, ..plain };
+    let e = MocapLibrary::open(&bad).unwrap_err().to_string();
+    assert!(e.contains("recombine_arms"), "{e}");
 }
 
 fn small_generator(source: MotionSource) -> Generator {

@@ -194,7 +194,7 @@ impl Generator {
         let rest = std::array::from_fn(|k| [j[3 * k], j[3 * k + 1], j[3 * k + 2]].map(f64::from));
         let (frames, d) =
             lib.sample(&mut root.fork(1), &rest, f64::from(self.cfg.motion.fps), t_count)?;
-        let note = format!(
+        let mut note = format!(
             "motion: mocap clip {} ({:?} split), start {:.3} s, speed {:.3}, {}mirrored, yaw {:.3} rad",
             d.clip,
             lib.settings().split,
@@ -203,6 +203,9 @@ impl Generator {
             if d.mirrored { "" } else { "not " },
             d.yaw
         );
+        if let Some((clip, start)) = &d.arms_from {
+            note += &format!(", arms from {clip} at {start:.3} s");
+        }
         Ok((
             frames.iter().map(|f| f.pose).collect(),
             frames.iter().map(|f| f.transl).collect(),

@@ -8,8 +8,10 @@
 //! explicit [`ClipSplit`]. A sequence draws a clip of its split and applies SURREAL's
 //! augmentations: a random start, a speed factor (the clip is resampled by slerp at
 //! `speed x` the target rate), mirroring (left and right swapped, the motion reflected) and a
-//! random yaw about the vertical axis. Shapes, cameras and appearance come from the generator
-//! as for procedural motion.
+//! random yaw about the vertical axis. Optionally ([`MocapSettings::recombine_arms`]) a
+//! sequence takes its arms (collars to hands) from a second, independent draw of the split, so
+//! a few clips give many combinations of arm and body motion. Shapes, cameras and appearance
+//! come from the generator as for procedural motion.
 //!
 //! ```
 //! use mocap_data::generate::{GeneratorConfig, MotionSource, Preset};
@@ -139,6 +141,11 @@ pub struct MocapSettings {
     pub mirror: f32,
     /// Range of the speed factor (playback rate against the capture's).
     pub speed: (f32, f32),
+    /// Probability that a sequence takes its arms ([`ARM_JOINTS`]: the local rotations of
+    /// collars, shoulders, elbows, wrists and hands) from a second draw of the split (another
+    /// clip or another moment of the same one, same speed), before mirroring and yaw. 0 (the
+    /// default) draws exactly as without the setting.
+    pub recombine_arms: f32,
 }
 
 impl Default for MocapSettings {
@@ -154,6 +161,7 @@ impl Default for MocapSettings {
             max_yaw: std::f32::consts::PI,
             mirror: 0.5,
             speed: (0.8, 1.2),
+            recombine_arms: 0.0,
         }
     }
 }
@@ -171,6 +179,9 @@ pub struct MocapDraw {
     pub mirrored: bool,
     /// Yaw added about the vertical axis, radians.
     pub yaw: f64,
+    /// The clip and start time (seconds) the arms came from, when recombined.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arms_from: Option<(String, f64)>,
 }
 
 /// Loaded clips, their split, and the sampler.
@@ -231,6 +242,12 @@ impl MocapSettings {
         }
         if !(0.0..=1.0).contains(&self.mirror) || !self.max_yaw.is_finite() {
             return Err(invalid("mirror is a probability, max_yaw finite".into()));
+        }
+        if !(0.0..=1.0).contains(&self.recombine_arms) {
+            return Err(invalid(format!(
+                "recombine_arms = {} is a probability (0 to 1)",
+                self.recombine_arms
+            )));
         }
         let (a, b, c) = self.fractions;
         if [a, b, c].iter().any(|f| !f.is_finite() || *f < 0.0) || a + b + c <= 0.0 {
@@ -354,22 +371,79 @@ impl MocapLibrary {
         num_frames: usize,
     ) -> Result<(Vec<SmplFrame>, MocapDraw)> {
         let s = &self.settings;
-        let (clip, map) = &self.clips[self.active[rng.below(self.active.len())]];
+        let clip = self.active[rng.below(self.active.len())];
         let speed = f64::from(rng.range(s.speed));
         let fps = if fps > 0.0 { fps } else { 30.0 };
-        let window = num_frames.saturating_sub(1) as f64 * speed / fps;
-        let d = clip.duration();
-        let latest = if clip.looped { d } else { (d - window).max(0.0) };
-        let start = if s.random_start { rng.next_f64() * latest } else { 0.0 };
+        let start = self.draw_start(rng, clip, num_frames, speed, fps);
         let mirrored = rng.chance(s.mirror);
         let yaw = f64::from(rng.uniform(-s.max_yaw, s.max_yaw));
-        let rt = Retargeter::new(map, &clip.skeleton, rest)?;
-        let times: Vec<f64> = (0..num_frames).map(|i| start + i as f64 * speed / fps).collect();
-        let mut frames = rt.retarget(clip, &times).frames;
+        let mut frames = self.retarget(clip, rest, Window { start, speed, fps, num_frames })?;
+        // Drawn after the augmentations above, so a zero probability leaves the stream as it
+        // was without the setting.
+        let mut arms_from = None;
+        if s.recombine_arms > 0.0 && rng.chance(s.recombine_arms) {
+            let donor = self.active[rng.below(self.active.len())];
+            let start = self.draw_start(rng, donor, num_frames, speed, fps);
+            let arms = self.retarget(donor, rest, Window { start, speed, fps, num_frames })?;
+            for (f, a) in frames.iter_mut().zip(&arms) {
+                for &j in &ARM_JOINTS {
+                    f.pose[3 * j..3 * j + 3].copy_from_slice(&a.pose[3 * j..3 * j + 3]);
+                }
+            }
+            arms_from = Some((self.clips[donor].0.name.clone(), start));
+        }
         augment(&mut frames, rest[0], mirrored, yaw);
-        Ok((frames, MocapDraw { clip: clip.name.clone(), start, speed, mirrored, yaw }))
+        let name = self.clips[clip].0.name.clone();
+        Ok((frames, MocapDraw { clip: name, start, speed, mirrored, yaw, arms_from }))
+    }
+
+    /// A start time in clip `clip` for `num_frames` frames played at `speed` x the capture
+    /// rate and sampled at `fps` (random when the settings say so; a looped clip may start
+    /// anywhere).
+    fn draw_start(
+        &self,
+        rng: &mut Rng,
+        clip: usize,
+        num_frames: usize,
+        speed: f64,
+        fps: f64,
+    ) -> f64 {
+        let c = &self.clips[clip].0;
+        let window = num_frames.saturating_sub(1) as f64 * speed / fps;
+        let latest = if c.looped { c.duration() } else { (c.duration() - window).max(0.0) };
+        if self.settings.random_start {
+            rng.next_f64() * latest
+        } else {
+            0.0
+        }
+    }
+
+    /// Clip `clip` retargeted to the body with rest joints `rest` over the window `w`.
+    fn retarget(
+        &self,
+        clip: usize,
+        rest: &[[f64; 3]; NUM_JOINTS],
+        w: Window,
+    ) -> Result<Vec<SmplFrame>> {
+        let (c, map) = &self.clips[clip];
+        let times: Vec<f64> =
+            (0..w.num_frames).map(|i| w.start + i as f64 * w.speed / w.fps).collect();
+        Ok(Retargeter::new(map, &c.skeleton, rest)?.retarget(c, &times).frames)
     }
 }
+
+/// The clip times one sequence reads: `num_frames` frames from `start` (seconds), played at
+/// `speed` x the capture rate and sampled at `fps`.
+struct Window {
+    start: f64,
+    speed: f64,
+    fps: f64,
+    num_frames: usize,
+}
+
+/// The SMPL joints [`MocapSettings::recombine_arms`] takes from the second draw: both
+/// collars, shoulders, elbows, wrists and hands.
+pub const ARM_JOINTS: [usize; 10] = [13, 14, 16, 17, 18, 19, 20, 21, 22, 23];
 
 /// Mirrors (left and right swapped, reflected in the vertical plane through the first frame's
 /// pelvis) and then turns a motion by `yaw` about the vertical through that pelvis.
