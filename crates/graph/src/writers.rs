@@ -315,68 +315,15 @@ pub struct Curve {
 
 /// A line plot (PNG) of curves against iterations.
 pub fn plot(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> Result<(), GraphError> {
-    let fail = |e: &dyn std::fmt::Display| GraphError::Plot {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
-    use plotters::prelude::*;
-    let finite: Vec<(f64, f64)> = curves
+    let lines: Vec<BandCurve> = curves
         .iter()
-        .flat_map(|c| c.points.iter().copied())
-        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .map(|c| BandCurve {
+            label: c.label.clone(),
+            points: c.points.iter().map(|&(x, y)| (x, y, y, y)).collect(),
+            reference: false,
+        })
         .collect();
-    if finite.is_empty() {
-        return Ok(());
-    }
-    let (xmin, xmax) =
-        finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
-    let (ymin, ymax) =
-        finite.iter().fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
-    let pad = ((ymax - ymin) * 0.08).max(1e-6);
-    let xmax = if xmax > xmin { xmax } else { xmin + 1.0 };
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| GraphError::io("creating", dir, e))?;
-    }
-    let (w, h) = (800u32, 500u32);
-    let mut buf = vec![0u8; (w * h * 3) as usize];
-    {
-        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| fail(&e))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(xmin..xmax, (ymin - pad)..(ymax + pad))
-            .map_err(|e| fail(&e))?;
-        chart.configure_mesh().x_desc("iteration").y_desc(y_label).draw().map_err(|e| fail(&e))?;
-        for (i, c) in curves.iter().enumerate() {
-            let color = Palette99::pick(i).to_rgba();
-            chart
-                .draw_series(LineSeries::new(
-                    c.points.iter().copied().filter(|(x, y)| x.is_finite() && y.is_finite()),
-                    color.stroke_width(2),
-                ))
-                .map_err(|e| fail(&e))?
-                .label(c.label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| fail(&e))?;
-        root.present().map_err(|e| fail(&e))?;
-    }
-    let img =
-        RgbImage::from_raw(w, h, buf).ok_or_else(|| fail(&"the plot buffer has the wrong size"))?;
-    let mut png = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-        .map_err(|source| GraphError::Image { path: path.to_path_buf(), source })?;
-    write_atomic(path, &png)
+    draw_plot(path, title, y_label, &lines, PlotLook { size: (800, 500), caption: 22 })
 }
 
 /// A curve with a band: `(iteration, mean, lo, hi)` points.
@@ -396,6 +343,24 @@ pub fn plot_bands(
     title: &str,
     y_label: &str,
     curves: &[BandCurve],
+) -> Result<(), GraphError> {
+    draw_plot(path, title, y_label, curves, PlotLook { size: (900, 560), caption: 20 })
+}
+
+/// Image size (pixels) and caption font size of a plot.
+struct PlotLook {
+    size: (u32, u32),
+    caption: u32,
+}
+
+/// Draws `curves` (a band where a point's `lo < hi`; a reference curve dashed) and writes the
+/// PNG; nothing is written when no point is finite.
+fn draw_plot(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    curves: &[BandCurve],
+    look: PlotLook,
 ) -> Result<(), GraphError> {
     let fail = |e: &dyn std::fmt::Display| GraphError::Plot {
         path: path.to_path_buf(),
@@ -417,13 +382,13 @@ pub fn plot_bands(
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| GraphError::io("creating", dir, e))?;
     }
-    let (w, h) = (900u32, 560u32);
+    let (w, h) = look.size;
     let mut buf = vec![0u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| fail(&e))?;
         let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 20))
+            .caption(title, ("sans-serif", look.caption))
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(60)
@@ -433,7 +398,7 @@ pub fn plot_bands(
         for (i, c) in curves.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
             let pts: Vec<(f64, f64, f64, f64)> = c.points.iter().filter(ok).copied().collect();
-            if !c.reference && pts.len() > 1 {
+            if !c.reference && pts.len() > 1 && pts.iter().any(|p| p.2 < p.3) {
                 let mut poly: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.3)).collect();
                 poly.extend(pts.iter().rev().map(|p| (p.0, p.2)));
                 chart
@@ -472,4 +437,42 @@ pub fn plot_bands(
     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .map_err(|source| GraphError::Image { path: path.to_path_buf(), source })?;
     write_atomic(path, &png)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn image(path: &Path) -> RgbImage {
+        image::open(path).unwrap().to_rgb8()
+    }
+
+    #[test]
+    fn plots_have_their_size_skip_empty_input_and_shade_bands() {
+        let dir = std::env::temp_dir().join(format!("mocap_plot_{}", std::process::id()));
+        let pts = [(0.0, 3.0), (1.0, 2.0), (2.0, 2.5), (3.0, f64::NAN)];
+        let line = Curve { label: "a".into(), points: pts.to_vec() };
+        plot(&dir.join("line.png"), "t", "mm", std::slice::from_ref(&line)).unwrap();
+        assert_eq!(image(&dir.join("line.png")).dimensions(), (800, 500));
+        // Nothing finite: no file.
+        let none = Curve { label: "n".into(), points: vec![(0.0, f64::NAN)] };
+        plot(&dir.join("none.png"), "t", "mm", &[none]).unwrap();
+        assert!(!dir.join("none.png").exists());
+        // A band of zero width draws the line alone; a real band shades pixels besides.
+        let band = |w: f64| BandCurve {
+            label: "a".into(),
+            points: pts.iter().map(|&(x, y)| (x, y, y - w, y + w)).collect(),
+            reference: false,
+        };
+        let thin = dir.join("thin.png");
+        let wide = dir.join("wide.png");
+        plot_bands(&thin, "t", "mm", &[band(0.0)]).unwrap();
+        plot_bands(&wide, "t", "mm", &[band(0.5)]).unwrap();
+        let (thin, wide) = (image(&thin), image(&wide));
+        assert_eq!(thin.dimensions(), (900, 560));
+        let white = |img: &RgbImage| img.pixels().filter(|p| p.0 == [255, 255, 255]).count();
+        assert!(white(&wide) + 1000 < white(&thin), "{} vs {}", white(&wide), white(&thin));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

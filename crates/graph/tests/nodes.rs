@@ -152,6 +152,29 @@ fn loss_of(outs: &HashMap<&'static str, Value>) -> f64 {
     }
 }
 
+/// The loss of a supervision-like node (ports `params` and `gt`) at the parameters `p`.
+fn supervision_loss(run: &mut Run, n: &mut dyn Node, p: &[Params], gt: &Value) -> f64 {
+    loss_of(&run.forward(n, &[("params", &Value::Params(p.to_vec())), ("gt", gt)]).unwrap())
+}
+
+/// Checks `analytic`, a loss's derivative along `set` in frame 1's parameters at `p`, against
+/// a central difference (step 1e-3) of `loss`, to 1 % (or 1e-4 absolute).
+fn check_frame_one(
+    loss: &mut dyn FnMut(&[Params]) -> f64,
+    p: &[Params],
+    name: &str,
+    analytic: f32,
+    set: &dyn Fn(&mut Params, f32),
+) {
+    let h = 1e-3;
+    let (mut a, mut b) = (p.to_vec(), p.to_vec());
+    set(&mut a[1], h);
+    set(&mut b[1], -h);
+    let fd = (loss(&a) - loss(&b)) / (2.0 * f64::from(h));
+    let an = f64::from(analytic);
+    assert!((an - fd).abs() < 1e-2 * fd.abs().max(1e-2), "{name}: {an} vs {fd}");
+}
+
 fn points2(v: &Value) -> (usize, Vec<[f32; 2]>) {
     match v {
         Value::Points2 { per, data } => (*per, data.clone()),
@@ -696,11 +719,7 @@ fn parameter_supervision_is_zero_at_the_truth_and_its_gradient_is_exact() {
     let d = data();
     let truth = truth();
     let mut run = Run::new(Mode::Train, &out);
-    let at = |run: &mut Run, n: &mut dyn Node, p: &[Params]| {
-        loss_of(
-            &run.forward(n, &[("params", &Value::Params(p.to_vec())), ("gt", &d["gt"])]).unwrap(),
-        )
-    };
+    let at = |run: &mut Run, n: &mut dyn Node, p: &[Params]| supervision_loss(run, n, p, &d["gt"]);
     assert!(at(&mut run, n.as_mut(), &truth).abs() < 1e-10);
     let mut p = truth.clone();
     p.iter_mut().for_each(|p| {
@@ -711,14 +730,8 @@ fn parameter_supervision_is_zero_at_the_truth_and_its_gradient_is_exact() {
     at(&mut run, n.as_mut(), &p);
     let g = run.backward(n.as_mut(), &[], Grads::new());
     let Some(Grad::Params(g)) = g.get("params") else { panic!() };
-    let h = 1e-3;
     let mut check = |name: &str, an: f32, set: &dyn Fn(&mut Params, f32)| {
-        let (mut a, mut b) = (p.clone(), p.clone());
-        set(&mut a[1], h);
-        set(&mut b[1], -h);
-        let fd =
-            (at(&mut run, n.as_mut(), &a) - at(&mut run, n.as_mut(), &b)) / (2.0 * f64::from(h));
-        assert!((f64::from(an) - fd).abs() < 1e-2 * fd.abs().max(1e-2), "{name}: {an} vs {fd}");
+        check_frame_one(&mut |q| at(&mut run, n.as_mut(), q), &p, name, an, set)
     };
     check("pose[3]", g[1].pose[3], &|p, h| p.pose[3] += h);
     check("angles[1]", g[1].angles[1], &|p, h| p.angles[1] += h);
@@ -741,11 +754,7 @@ fn matrix_rotation_supervision_sees_rotations_not_angles_and_its_gradient_is_exa
     let d = data();
     let truth = truth();
     let mut run = Run::new(Mode::Train, &out);
-    let at = |run: &mut Run, n: &mut dyn Node, p: &[Params]| {
-        loss_of(
-            &run.forward(n, &[("params", &Value::Params(p.to_vec())), ("gt", &d["gt"])]).unwrap(),
-        )
-    };
+    let at = |run: &mut Run, n: &mut dyn Node, p: &[Params]| supervision_loss(run, n, p, &d["gt"]);
     assert!(at(&mut run, n.as_mut(), &truth).abs() < 1e-10);
     // The same rotations through the other Euler triple (a + pi, pi - b, c + pi): still zero,
     // where the angle regression sees three large differences.
@@ -771,14 +780,8 @@ fn matrix_rotation_supervision_sees_rotations_not_angles_and_its_gradient_is_exa
     // The rotation term's gradient is with respect to the matrix, and only that.
     assert!(g[1].angles == [0.0; 3] && g[1].rotation_grad != [[0.0; 3]; 3], "{:?}", g[1]);
     let g = folded(g, &p);
-    let h = 1e-3;
     let mut check = |name: &str, an: f32, set: &dyn Fn(&mut Params, f32)| {
-        let (mut a, mut b) = (p.clone(), p.clone());
-        set(&mut a[1], h);
-        set(&mut b[1], -h);
-        let fd =
-            (at(&mut run, n.as_mut(), &a) - at(&mut run, n.as_mut(), &b)) / (2.0 * f64::from(h));
-        assert!((f64::from(an) - fd).abs() < 1e-2 * fd.abs().max(1e-2), "{name}: {an} vs {fd}");
+        check_frame_one(&mut |q| at(&mut run, n.as_mut(), q), &p, name, an, set)
     };
     for k in 0..3 {
         check(&format!("angles[{k}]"), g[1].angles[k], &|p, h| p.angles[k] += h);
