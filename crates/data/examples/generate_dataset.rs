@@ -8,7 +8,8 @@
 //! `--backgrounds DIR` (an image folder instead of procedural backgrounds), `--mocap DIR`
 //! (motion-capture motion from a clip folder, e.g. `data/motion`), `--split train|validation|test`
 //! (the clip split it draws from, default train), `--mix F` (with `--mocap`: a fraction `F`
-//! of the sequences mocap, the rest procedural).
+//! of the sequences mocap, the rest procedural), `--recombine-arms P` (with `--mocap`: the
+//! probability that a sequence takes its arms from a second draw).
 
 use anyhow::{bail, Context, Result};
 use mocap_data::generate::{
@@ -26,6 +27,7 @@ fn main() -> Result<()> {
         (FrameMode::Full, None, None, true, None);
     let (mut mocap, mut split, mut mix): (Option<PathBuf>, Split, Option<f32>) =
         (None, Split::Train, None);
+    let mut recombine_arms = None;
     while let Some(a) = args.next() {
         let mut val = || args.next().with_context(|| format!("{a} needs a value"));
         match a.as_str() {
@@ -54,6 +56,9 @@ fn main() -> Result<()> {
             "--backgrounds" => bg = Some(PathBuf::from(val()?)),
             "--mocap" => mocap = Some(PathBuf::from(val()?)),
             "--mix" => mix = Some(val()?.parse().context("--mix")?),
+            "--recombine-arms" => {
+                recombine_arms = Some(val()?.parse().context("--recombine-arms")?)
+            }
             "--split" => {
                 split = match val()?.as_str() {
                     "train" => Split::Train,
@@ -81,13 +86,18 @@ fn main() -> Result<()> {
         cfg.background = Background::ImageFolder(d);
     }
     if let Some(dir) = mocap {
-        let m = MocapSettings { dir, split, ..Default::default() };
+        let m = MocapSettings {
+            dir,
+            split,
+            recombine_arms: recombine_arms.unwrap_or(0.0),
+            ..Default::default()
+        };
         cfg.motion_source = match mix {
             Some(fraction) => MotionSource::Mix { mocap: m, fraction },
             None => MotionSource::Mocap(m),
         };
-    } else if mix.is_some() {
-        bail!("--mix needs --mocap DIR");
+    } else if mix.is_some() || recombine_arms.is_some() {
+        bail!("--mix and --recombine-arms need --mocap DIR");
     }
     let gen = Generator::new(BodyModel::builtin(), cfg)?;
     let t0 = std::time::Instant::now();
