@@ -328,6 +328,46 @@ impl AdamConfig {
             })
         }
     }
+
+    /// Step `t` (1 for the first) of the flat parameters `p` against the gradient `g`, with
+    /// the moments `m` and `v` (same length; zeros before the first step): the network's own
+    /// update kernel, for parameters that live outside a network (direct optimisation).
+    ///
+    /// ```
+    /// let adam = mocap_net::AdamConfig { lr: 0.1, ..Default::default() };
+    /// let (mut p, mut m, mut v) = (vec![1.0f32], vec![0.0], vec![0.0]);
+    /// adam.step(&mut p, &[2.0], &mut m, &mut v, 1).unwrap();
+    /// // The first bias-corrected step moves by lr in the gradient's sign.
+    /// assert!((p[0] - 0.9).abs() < 1e-6);
+    /// ```
+    pub fn step(
+        &self,
+        p: &mut [f32],
+        g: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        t: u64,
+    ) -> Result<(), NetError> {
+        self.validate()?;
+        if let Some(got) = [g.len(), m.len(), v.len()].into_iter().find(|&n| n != p.len()) {
+            return Err(NetError::GradientLength { got, expected: p.len() });
+        }
+        let betas = (self.beta1, self.beta2);
+        let lvl = crate::SimdLevel::active();
+        crate::kernels::adam_update(
+            lvl,
+            p,
+            g,
+            m,
+            v,
+            self.lr,
+            betas,
+            self.eps,
+            self.weight_decay,
+            t,
+        );
+        Ok(())
+    }
 }
 
 /// Plain or heavy-ball (momentum) gradient descent, as the paper adapts its network.

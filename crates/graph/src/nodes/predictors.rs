@@ -316,15 +316,13 @@ impl NodeDef for FreeParameters {
 
 /// Optimiser state of one flat parameter vector: Adam's moments, or SGD's velocity in `m`.
 ///
-/// Adam is the same update as the network's (`mocap_net::AdamConfig`, PyTorch semantics, L2
-/// `weight_decay` added to the gradient), in the form `lr m^ / (sqrt(v^) + eps)` with the
-/// bias-corrected moments written out; SGD is the network's own kernel
-/// ([`mocap_net::SgdConfig::step`]).
+/// Both rules run the network's own update kernels ([`mocap_net::AdamConfig::step`], PyTorch
+/// semantics with L2 `weight_decay` added to the gradient; [`mocap_net::SgdConfig::step`]).
 #[derive(Debug, Clone)]
 struct OptimizerState {
     m: Vec<f32>,
     v: Vec<f32>,
-    t: i32,
+    t: u64,
 }
 
 impl OptimizerState {
@@ -332,7 +330,7 @@ impl OptimizerState {
         Self { m: vec![0.0; n], v: vec![0.0; n], t: 0 }
     }
 
-    /// One step of `x` against the gradient `g` with `opt`.
+    /// One step of `x` against the gradient `g` with `opt` (the network's update kernels).
     fn step(
         &mut self,
         opt: &mocap_net::Optimizer,
@@ -340,22 +338,13 @@ impl OptimizerState {
         g: &[f32],
     ) -> Result<(), GraphError> {
         match opt {
-            mocap_net::Optimizer::Adam(a) => self.adam(a, x, g),
+            mocap_net::Optimizer::Adam(a) => {
+                self.t += 1;
+                a.step(x, g, &mut self.m, &mut self.v, self.t)?
+            }
             mocap_net::Optimizer::Sgd(s) => s.step(x, g, &mut self.m)?,
         }
         Ok(())
-    }
-
-    /// One Adam step of `x` against the gradient `g`.
-    fn adam(&mut self, a: &mocap_net::AdamConfig, x: &mut [f32], g: &[f32]) {
-        self.t += 1;
-        let (b1t, b2t) = (1.0 - a.beta1.powi(self.t), 1.0 - a.beta2.powi(self.t));
-        for (k, (x, &g)) in x.iter_mut().zip(g).enumerate() {
-            let g = g + a.weight_decay * *x;
-            self.m[k] = a.beta1 * self.m[k] + (1.0 - a.beta1) * g;
-            self.v[k] = a.beta2 * self.v[k] + (1.0 - a.beta2) * g * g;
-            *x -= a.lr * (self.m[k] / b1t) / ((self.v[k] / b2t).sqrt() + a.eps);
-        }
     }
 }
 
