@@ -46,4 +46,9 @@ VARIANTS=(
   # output, whose angles are read off a matrix: their differences jump at side-on bodies).
   "drift_a1_s1_i200p2_matrix drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=1.0 smooth.weight=1.0 anchor.rotation=Matrix smooth.rotation=Matrix"
   "drift_a10_s1_i200p2_matrix drift_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 seg.weight=10.0 seg.truncate=Some(8.0) motion.weight=2.0 motion.penalty=Huber(1.0) anchor.weight=10.0 smooth.weight=1.0 anchor.rotation=Matrix smooth.rotation=Matrix"
+  # Beyond the paper: SMPLify's pose prior (8 Gaussians fitted on the train clips' poses) on
+  # the kpt+seg+motion choice, at three weights.
+  "prior_w1_i200p2 prior_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 prior.weight=1.0"
+  "prior_w0.01_i200p2 prior_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 prior.weight=0.01"
+  "prior_w0.1_i200p2 prior_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 prior.weight=0.1"
 )

@@ -249,6 +249,7 @@ registry! {
     ParameterSupervision => n::losses::ParameterSupervision,
     JointSupervision => n::losses::JointSupervision,
     PosePrior => n::pose_prior::PosePrior,
+    PoseMixturePrior => n::pose_mixture::PoseMixturePrior,
     Teacher => n::drift::Teacher,
     ParameterAnchor => n::drift::ParameterAnchor,
     TemporalSmoothness => n::drift::TemporalSmoothness,

@@ -10,6 +10,7 @@ use mocap_graph::nodes::losses::{
     JointSupervision, JointSupervisionSettings, KeypointLoss, MotionLoss, ParameterSupervision,
     RotationLoss, SegmentationLoss,
 };
+use mocap_graph::nodes::pose_mixture::{PoseMixturePrior, PoseMixtureSettings};
 use mocap_graph::nodes::pose_prior::{PosePrior, PosePriorSettings};
 use mocap_graph::nodes::predictors::{FreeParameters, GroundTruth, Regressor};
 use mocap_graph::nodes::sinks::{MeshWriter, Metrics, OverlayWriter, ParamWriter};
@@ -886,6 +887,43 @@ fn pose_prior_value_and_gradient() {
     assert!((g[0].pose[2] - 2.0 * 0.5 * 0.4 / 3.0).abs() < 1e-6);
     assert!(g[0].betas.iter().all(|&b| b == 0.0) && g[0].focal == 0.0);
     assert!(PosePrior::validate(&PosePriorSettings { weight: -1.0 }).is_err());
+}
+
+#[test]
+fn mixture_pose_prior_prefers_captured_poses_and_its_gradient_is_exact() {
+    let out = temp_dir("mixture_prior");
+    let dir = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../data/tests/data/motion"));
+    let mocap = mocap_data::mocap::library::MocapSettings { dir, ..Default::default() };
+    let s = PoseMixtureSettings { weight: 0.5, mocap: mocap.clone(), components: 2, fps: 30.0 };
+    let mut n = node::<PoseMixturePrior>(&s, &out);
+    let mut run = Run::new(Mode::Adapt, &out);
+    let at = |run: &mut Run, n: &mut dyn Node, p: &[Params]| {
+        loss_of(&run.forward(n, &[("params", &Value::Params(p.to_vec()))]).unwrap())
+    };
+    // A bent pose near the rest pose against one no capture holds (every joint at 1.2 rad).
+    let mut p = truth();
+    p.iter_mut().enumerate().for_each(|(i, p)| {
+        p.pose.iter_mut().enumerate().for_each(|(k, v)| *v = 0.05 * ((i + k) as f32 * 0.7).sin())
+    });
+    let mut strange = p.clone();
+    strange.iter_mut().for_each(|p| p.pose.iter_mut().for_each(|v| *v = 1.2));
+    let (near, far) = (at(&mut run, n.as_mut(), &p), at(&mut run, n.as_mut(), &strange));
+    assert!(near >= 0.0 && far > 10.0 * near.max(1.0), "{near} vs {far}");
+    at(&mut run, n.as_mut(), &p);
+    let g = run.backward(n.as_mut(), &[], Grads::new());
+    let Some(Grad::Params(g)) = g.get("params") else { panic!() };
+    assert!(g[1].betas.iter().all(|&b| b == 0.0) && g[1].angles == [0.0; 3]);
+    for k in [0, 10, 47, 68] {
+        let mut loss = |q: &[Params]| at(&mut run, n.as_mut(), q);
+        check_frame_one(&mut loss, &p, &format!("pose[{k}]"), g[1].pose[k], &|p, h| p.pose[k] += h);
+    }
+    // Settings and fits that cannot work say which.
+    let bad = PoseMixtureSettings { components: 0, ..s.clone() };
+    assert_eq!(PoseMixturePrior::validate(&bad).unwrap_err().field, "components");
+    let huge = PoseMixtureSettings { components: 64, fps: 1.0, ..s };
+    let mut n = node::<PoseMixturePrior>(&huge, &out);
+    let e = run.forward(n.as_mut(), &[("params", &Value::Params(p.clone()))]).unwrap_err();
+    assert!(e.to_string().contains("cannot fit 64 components"), "{e}");
 }
 
 // ---------------------------------------------------------------------------------------------

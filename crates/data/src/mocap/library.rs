@@ -397,6 +397,23 @@ impl MocapLibrary {
         Ok((frames, MocapDraw { clip: name, start, speed, mirrored, yaw, arms_from }))
     }
 
+    /// Every frame of the active split's clips at `fps` (capture speed), each also mirrored:
+    /// the body poses a pose prior is fitted on, for a body with SMPL rest joints `rest`.
+    pub fn split_frames(&self, rest: &[[f64; 3]; NUM_JOINTS], fps: f64) -> Result<Vec<SmplFrame>> {
+        let fps = if fps > 0.0 { fps } else { 30.0 };
+        let mut out = Vec::new();
+        for &clip in &self.active {
+            let num_frames = (self.clips[clip].0.duration() * fps).floor() as usize + 1;
+            let mut frames =
+                self.retarget(clip, rest, Window { start: 0.0, speed: 1.0, fps, num_frames })?;
+            let mut mirrored = frames.clone();
+            augment(&mut mirrored, rest[0], true, 0.0);
+            frames.append(&mut mirrored);
+            out.append(&mut frames);
+        }
+        Ok(out)
+    }
+
     /// A start time in clip `clip` for `num_frames` frames played at `speed` x the capture
     /// rate and sampled at `fps` (random when the settings say so; a looped clip may start
     /// anywhere).

@@ -34,6 +34,7 @@
 pub mod bvh;
 pub mod deepmimic;
 pub mod library;
+pub mod mixture;
 pub mod retarget;
 pub mod sheet;
 

@@ -13,6 +13,7 @@ pub mod animation;
 pub mod drift;
 pub mod geometry;
 pub mod losses;
+pub mod pose_mixture;
 pub mod pose_prior;
 pub mod predictors;
 pub mod sinks;
