@@ -51,4 +51,8 @@ VARIANTS=(
   "prior_w1_i200p2 prior_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 prior.weight=1.0"
   "prior_w0.01_i200p2 prior_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 prior.weight=0.01"
   "prior_w0.1_i200p2 prior_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 prior.weight=0.1"
+  # The prior on top of the committed anchor row (added when the prior alone helped only
+  # detector-like evidence).
+  "drift_prior_w0.01_i200p2 drift_prior_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 prior.weight=0.01"
+  "drift_prior_w0.1_i200p2 drift_prior_all.ron schedule.iterations=200 schedule.pairs_per_batch=2 prior.weight=0.1"
 )
