@@ -47,7 +47,7 @@ pub use error::{CameraError, Result};
 pub use mocap_types::Crop;
 pub use real::Real;
 pub use rotation::{
-    axis_angle_to_euler, axis_angle_to_matrix, euler_chordal, euler_to_axis_angle, euler_to_matrix,
-    euler_vjp, matrix_to_axis_angle, matrix_to_euler, matrix_to_euler_vjp, Mat3,
+    axis_angle_to_euler, axis_angle_to_matrix, chordal, euler_chordal, euler_to_axis_angle,
+    euler_to_matrix, euler_vjp, matrix_to_axis_angle, matrix_to_euler, matrix_to_euler_vjp, Mat3,
 };
 pub use surreal::{surreal_ground_truth, SurrealFrame, SurrealGroundTruth};

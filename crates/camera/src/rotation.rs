@@ -136,17 +136,33 @@ pub fn euler_vjp<T: Real>(angles: [T; 3], grad_r: &Mat3<T>) -> [T; 3] {
 /// assert!(d < 1e-20);
 /// ```
 pub fn euler_chordal<T: Real>(angles: [T; 3], target: &Mat3<T>) -> (T, [T; 3]) {
-    let r = euler_to_matrix(angles);
+    let (value, grad_r) = chordal(&euler_to_matrix(angles), target);
+    (value, euler_vjp(angles, &grad_r))
+}
+
+/// The squared chordal (Frobenius) distance `|r - target|^2` of two matrices and its gradient
+/// `2 (r - target)` with respect to `r` (its negative is the gradient with respect to
+/// `target`): [`euler_chordal`] before the chain rule to the angles, for a predictor that
+/// takes a matrix gradient.
+///
+/// ```
+/// use mocap_camera::rotation::{chordal, euler_to_matrix};
+/// let (a, b) = (euler_to_matrix([0.1f64, 0.2, 0.3]), euler_to_matrix([0.1f64, 0.2, 0.4]));
+/// let (d, g) = chordal(&a, &b);
+/// assert!(d > 0.0 && (g[0][0] - 2.0 * (a[0][0] - b[0][0])).abs() < 1e-15);
+/// assert_eq!(chordal(&a, &a).0, 0.0);
+/// ```
+pub fn chordal<T: Real>(r: &Mat3<T>, target: &Mat3<T>) -> (T, Mat3<T>) {
     let mut value = T::ZERO;
-    let mut grad_r = [[T::ZERO; 3]; 3];
+    let mut grad = [[T::ZERO; 3]; 3];
     for i in 0..3 {
         for j in 0..3 {
             let e = r[i][j] - target[i][j];
             value += e * e;
-            grad_r[i][j] = e + e;
+            grad[i][j] = e + e;
         }
     }
-    (value, euler_vjp(angles, &grad_r))
+    (value, grad)
 }
 
 /// Euler angles `[a, b, c]` with `R = Rx(a) Ry(b) Rz(c)` (see the module docs for ranges and

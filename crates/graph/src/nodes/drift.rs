@@ -21,7 +21,7 @@ use crate::layout::{from_flat, to_flat, FLAT, FOCAL, GROUPS};
 use crate::ports::{Grad, Grads, Inputs, Outputs, Port, PortType as T, Value};
 use crate::registry::{BuildContext, Built, NodeDef, Role, SettingsProblem, Trainable};
 use crate::sample::Params;
-use mocap_camera::euler_to_matrix;
+use mocap_camera::{chordal, euler_to_matrix};
 use serde::Deserialize;
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -308,13 +308,13 @@ impl Node for SmoothnessNode {
             }
             if matrix && self.s.angles != 0.0 {
                 let wr = self.s.angles;
-                for i in 0..3 {
-                    for j in 0..3 {
-                        let d = rotations[a][i][j] - rotations[b][i][j];
-                        total += f64::from(wr) * f64::from(d) * f64::from(d);
-                        let g = (2.0 * scale) as f32 * wr * d;
-                        rotation_grad[a][i][j] += g;
-                        rotation_grad[b][i][j] -= g;
+                let (d, gr) = chordal(&rotations[a], &rotations[b]);
+                total += f64::from(wr) * f64::from(d);
+                let s = scale as f32 * wr;
+                for (i, row) in gr.iter().enumerate() {
+                    for (j, g) in row.iter().enumerate() {
+                        rotation_grad[a][i][j] += s * g;
+                        rotation_grad[b][i][j] -= s * g;
                     }
                 }
             }

@@ -8,7 +8,7 @@ use crate::layout::{from_flat, to_flat, FLAT, FOCAL, GROUPS};
 use crate::ports::{Grad, Grads, Inputs, Outputs, Port, PortType as T, Value};
 use crate::registry::{BuildContext, Built, NodeDef, Role, SettingsProblem};
 use crate::sample::{add_params, Params};
-use mocap_camera::euler_to_matrix;
+use mocap_camera::{chordal, euler_to_matrix};
 use mocap_losses::{
     GroupWeights, KeypointLoss as KeypointObjective, MotionLoss as MotionObjective,
     ParameterSupervision as SupervisionObjective, PointSupervision as PointObjective, Reduction,
@@ -650,17 +650,10 @@ impl SupervisionNode {
             let mut gp = from_flat(&g);
             gp.focal = g[FOCAL] / p.focal.max(1e-3);
             if let Some(w) = self.chordal {
-                // |R - T|^2 and its gradient 2 (R - T) with respect to the matrix, which the
-                // predictor chains through its own rotation form.
-                let (r, target) = (euler_to_matrix(p.angles), euler_to_matrix(t.angles));
-                let mut d = 0.0f32;
-                for i in 0..3 {
-                    for j in 0..3 {
-                        let e = r[i][j] - target[i][j];
-                        d += e * e;
-                        gp.rotation_grad[i][j] = 2.0 * w * e;
-                    }
-                }
+                // |R - T|^2 and its gradient with respect to the matrix, which the predictor
+                // chains through its own rotation form.
+                let (d, gr) = chordal(&euler_to_matrix(p.angles), &euler_to_matrix(t.angles));
+                gp.rotation_grad = gr.map(|row| row.map(|v| w * v));
                 total += f64::from(w * d);
             }
             let s = (scale / b) as f32;
