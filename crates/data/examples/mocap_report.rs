@@ -15,8 +15,7 @@ fn main() -> Result<()> {
     let dir = PathBuf::from(args.first().map(String::as_str).unwrap_or("data/motion"));
     let per_bone = args.iter().any(|a| a == "--bones");
     let model = BodyModel::builtin();
-    let j = model.rest_joints(&vec![0.0; model.num_betas()])?;
-    let rest = std::array::from_fn(|k| [j[3 * k], j[3 * k + 1], j[3 * k + 2]].map(f64::from));
+    let rest = mocap_data::mocap::retarget::rest_joints(&model, &vec![0.0; model.num_betas()])?;
     let lib = library::MocapLibrary::open(&library::MocapSettings {
         dir: dir.clone(),
         fractions: (1.0, 0.0, 0.0),

@@ -35,8 +35,7 @@ fn main() -> Result<()> {
         .context("no CMU BVH file in the motion folder")?;
     let text = std::fs::read_to_string(&bvh_path)?;
     let model = BodyModel::builtin();
-    let j = model.rest_joints(&vec![0.0; model.num_betas()])?;
-    let rest = std::array::from_fn(|k| [j[3 * k], j[3 * k + 1], j[3 * k + 2]].map(f64::from));
+    let rest = mocap_data::mocap::retarget::rest_joints(&model, &vec![0.0; model.num_betas()])?;
     let map = JointMap::cmu();
 
     let gen = |source: MotionSource| -> Result<Generator> {

@@ -27,8 +27,7 @@ fn rest_joints(betas: &[f32]) -> [[f64; 3]; NUM_JOINTS] {
     let m = BodyModel::builtin();
     let mut b = betas.to_vec();
     b.resize(m.num_betas(), 0.0);
-    let j = m.rest_joints(&b).unwrap();
-    std::array::from_fn(|k| [j[3 * k], j[3 * k + 1], j[3 * k + 2]].map(f64::from))
+    mocap_data::mocap::retarget::rest_joints(&m, &b).unwrap()
 }
 
 fn close(a: &rot::Mat3, b: &rot::Mat3, tol: f64) -> bool {

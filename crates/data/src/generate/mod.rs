@@ -187,11 +187,8 @@ impl Generator {
                 "motion: procedural".into(),
             ));
         };
-        let j = self
-            .model
-            .rest_joints(betas)
+        let rest = crate::mocap::retarget::rest_joints(&self.model, betas)
             .map_err(|e| DataError::Setting { setting: "betas".into(), message: e.to_string() })?;
-        let rest = std::array::from_fn(|k| [j[3 * k], j[3 * k + 1], j[3 * k + 2]].map(f64::from));
         let (frames, d) =
             lib.sample(&mut root.fork(1), &rest, f64::from(self.cfg.motion.fps), t_count)?;
         let mut note = format!(

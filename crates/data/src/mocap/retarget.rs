@@ -226,8 +226,23 @@ impl JointMap {
     }
 }
 
-/// SMPL's rest skeleton for given rest joint positions (from
-/// [`mocap_smpl::BodyModel::rest_joints`]).
+/// The SMPL rest joints of `model` with shape `betas`, per joint in metres, as the
+/// [`Retargeter`] and the clip library take them.
+///
+/// ```
+/// let model = mocap_smpl::BodyModel::builtin();
+/// let rest = mocap_data::mocap::retarget::rest_joints(&model, &vec![0.0; model.num_betas()]).unwrap();
+/// assert!(rest[15][1] > rest[0][1]); // the head above the pelvis
+/// ```
+pub fn rest_joints(
+    model: &mocap_smpl::BodyModel,
+    betas: &[f32],
+) -> std::result::Result<[[f64; 3]; NUM_JOINTS], mocap_smpl::SmplError> {
+    let j = model.rest_joints(betas)?;
+    Ok(std::array::from_fn(|k| [j[3 * k], j[3 * k + 1], j[3 * k + 2]].map(f64::from)))
+}
+
+/// SMPL's rest skeleton for given rest joint positions (from [`rest_joints`]).
 pub fn smpl_skeleton(rest_joints: &[[f64; 3]; NUM_JOINTS]) -> Skeleton {
     let parents: Vec<Option<usize>> =
         SMPL_PARENTS.iter().map(|&p| usize::try_from(p).ok()).collect();

@@ -6,7 +6,6 @@ use crate::error::{DataError, Result};
 use crate::generate::draw_line;
 use image::{Rgb, RgbImage};
 use mocap_smpl::{BodyModel, ForwardInput, Pose, Workspace};
-use mocap_types::NUM_JOINTS;
 use mocap_visibility::{Intrinsics, MeshBvh, NO_FACE};
 
 /// A pinhole camera 3.2 m in front of the body (turned 30 degrees to show depth), looking at
@@ -47,11 +46,8 @@ pub fn contact_sheet(
 ) -> Result<RgbImage> {
     let per_clip = per_clip.max(1);
     let betas = vec![0.0f32; model.num_betas()];
-    let j = model
-        .rest_joints(&betas)
+    let rest = super::retarget::rest_joints(model, &betas)
         .map_err(|e| DataError::Setting { setting: "model".into(), message: e.to_string() })?;
-    let rest: [[f64; 3]; NUM_JOINTS] =
-        std::array::from_fn(|k| [j[3 * k], j[3 * k + 1], j[3 * k + 2]].map(f64::from));
     let mut sheet = RgbImage::from_pixel(
         2 * panel * per_clip as u32,
         panel * clips.len().max(1) as u32,

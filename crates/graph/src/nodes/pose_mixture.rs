@@ -12,6 +12,7 @@ use crate::registry::{BuildContext, Built, NodeDef, Role, SettingsProblem};
 use crate::sample::Params;
 use mocap_data::mocap::library::{MocapLibrary, MocapSettings};
 use mocap_data::mocap::mixture::PoseMixture;
+use mocap_data::mocap::retarget::rest_joints;
 use mocap_data::DataError;
 use serde::Deserialize;
 
@@ -83,71 +84,58 @@ impl NodeDef for PoseMixturePrior {
         Ok(Built::Node(Box::new(PoseMixtureNode {
             settings: s.clone(),
             seed: ctx.seed,
-            library: Some(library),
+            library,
             mixture: None,
             grad: Vec::new(),
         })))
     }
 }
 
-/// The running prior: the clip library until the first step fits the mixture on the run's
-/// body model.
+/// The running prior: the clips, and the mixture the first step fits on the run's body model.
 pub struct PoseMixtureNode {
     settings: PoseMixtureSettings,
     seed: u64,
-    library: Option<MocapLibrary>,
+    library: MocapLibrary,
     mixture: Option<PoseMixture>,
     grad: Vec<Params>,
 }
 
-impl PoseMixtureNode {
-    /// The fitted mixture (fitted on the first call).
-    fn mixture(&mut self, step: &Step<'_>) -> Result<&PoseMixture, GraphError> {
-        if self.mixture.is_none() {
-            let t0 = std::time::Instant::now();
-            let model = step.model;
-            let betas = vec![0.0; model.num_betas()];
-            let j = model
-                .rest_joints(&betas)
-                .map_err(|e| GraphError::from(e).context("rest joints for the pose prior"))?;
-            let rest =
-                std::array::from_fn(|k| [j[3 * k], j[3 * k + 1], j[3 * k + 2]].map(f64::from));
-            let library = self.library.take().ok_or_else(|| {
-                GraphError::Invalid("the pose prior's clip library is gone".into())
-            })?;
-            let frames = library
-                .split_frames(&rest, f64::from(self.settings.fps))
-                .map_err(DataError::from)?;
-            let poses: Vec<Vec<f64>> = frames
-                .iter()
-                .map(|f| f.pose[3..].iter().map(|&v| f64::from(v)).collect())
-                .collect();
-            let m = PoseMixture::fit(&poses, self.settings.components, FIT_ITERATIONS, self.seed)
-                .map_err(|e| {
-                GraphError::Invalid(format!(
-                    "fitting the pose prior on {}: {e}",
-                    self.settings.mocap.dir.display()
-                ))
-            })?;
-            tracing::info!(
-                "pose prior: {} components on {} poses of {} clips, mean log-likelihood {:.1}, {:.2} s",
-                m.components(),
-                poses.len(),
-                library.split().get(self.settings.mocap.split).len(),
-                m.log_likelihood(),
-                t0.elapsed().as_secs_f64()
-            );
-            self.mixture = Some(m);
-        }
-        self.mixture.as_ref().ok_or_else(|| GraphError::Invalid("no pose prior".into()))
-    }
+/// Fits the mixture on every frame (and its mirror image) of `library`'s split, retargeted to
+/// `model`'s rest pose.
+fn fit(
+    library: &MocapLibrary,
+    s: &PoseMixtureSettings,
+    seed: u64,
+    model: &mocap_smpl::BodyModel,
+) -> Result<PoseMixture, GraphError> {
+    let t0 = std::time::Instant::now();
+    let rest = rest_joints(model, &vec![0.0; model.num_betas()])
+        .map_err(|e| GraphError::from(e).context("rest joints for the pose prior"))?;
+    let frames = library.split_frames(&rest, f64::from(s.fps)).map_err(DataError::from)?;
+    let poses: Vec<Vec<f64>> =
+        frames.iter().map(|f| f.pose[3..].iter().map(|&v| f64::from(v)).collect()).collect();
+    let m = PoseMixture::fit(&poses, s.components, FIT_ITERATIONS, seed).map_err(|e| {
+        GraphError::Invalid(format!("fitting the pose prior on {}: {e}", s.mocap.dir.display()))
+    })?;
+    tracing::info!(
+        "pose prior: {} components on {} poses of {} clips, mean log-likelihood {:.1}, {:.2} s",
+        m.components(),
+        poses.len(),
+        library.split().get(s.mocap.split).len(),
+        m.log_likelihood(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(m)
 }
 
 impl Node for PoseMixtureNode {
     fn forward(&mut self, step: &mut Step<'_>, inputs: &Inputs<'_>) -> Result<Outputs, GraphError> {
         let params = inputs.params(&PARAMS)?;
         let w = f64::from(self.settings.weight) / params.len().max(1) as f64;
-        let mixture = self.mixture(step)?;
+        let mixture = match self.mixture {
+            Some(ref m) => m,
+            None => self.mixture.insert(fit(&self.library, &self.settings, self.seed, step.model)?),
+        };
         let mut total = 0.0;
         let mut grad = Vec::with_capacity(params.len());
         for p in params {
