@@ -348,7 +348,7 @@ impl OptimizerState {
     }
 }
 
-use crate::layout::{from_flat, to_flat, FLAT, FOCAL};
+use crate::layout::{from_flat, to_flat, FLAT, FOCAL, GROUPS};
 
 /// The running free parameters: per frame, the flat parameters and their optimiser state, made
 /// on the first step that sees the frame.
@@ -434,10 +434,12 @@ impl Node for FreeParametersNode {
             let Some((flat, st)) = self.frames.get_mut(&f.frame) else { continue };
             // The free rotation is the three angles: the matrix gradient goes through R(angles).
             let mut gp = gp.clone();
-            gp.fold_rotation_grad(from_flat(flat).angles);
-            let mut gf = to_flat(&Params { focal: 1.0, ..gp.clone() });
+            let a = &flat[GROUPS.angles.clone()];
+            gp.fold_rotation_grad([a[0], a[1], a[2]]);
+            let focal = gp.focal;
+            let mut gf = to_flat(&Params { focal: 1.0, ..gp });
             // d / d ln f = f d / d f.
-            gf[FOCAL] = gp.focal * flat[FOCAL].exp();
+            gf[FOCAL] = focal * flat[FOCAL].exp();
             if gf.iter().any(|v| !v.is_finite()) {
                 return Err(GraphError::Frame {
                     sequence: f.sequence,
