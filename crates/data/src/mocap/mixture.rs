@@ -39,6 +39,17 @@ pub enum MixtureError {
         /// Components asked for.
         components: usize,
     },
+    /// A component's covariance lost positive definiteness (samples of wildly different
+    /// scales).
+    #[error(
+        "component {component}'s covariance is not positive definite at EM iteration {iteration}"
+    )]
+    NotPositiveDefinite {
+        /// The component.
+        component: usize,
+        /// The EM iteration (0-based).
+        iteration: usize,
+    },
     /// The samples do not all have the same, non-zero length, or hold a non-finite value.
     #[error("sample {index}: {problem}")]
     BadSample {
@@ -198,13 +209,9 @@ impl PoseMixture {
                         cov[b * dim + a] = v;
                     }
                 }
-                // The ridge makes the covariance positive definite; a failure here would be a
-                // non-finite sample, refused above.
-                let l = cholesky(&cov, dim).unwrap_or_else(|| {
-                    let mut id = vec![0.0; dim * dim];
-                    (0..dim).for_each(|d| id[d * dim + d] = 1.0);
-                    id
-                });
+                // The ridge makes the covariance positive definite unless rounding breaks it.
+                let l = cholesky(&cov, dim)
+                    .ok_or(MixtureError::NotPositiveDefinite { component: k, iteration: it })?;
                 let log_det: f64 = (0..dim).map(|d| 2.0 * l[d * dim + d].ln()).sum();
                 gmm.weights[k] = nk / n as f64;
                 gmm.precisions[k] = inverse_from_cholesky(&l, dim);
