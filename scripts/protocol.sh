@@ -168,6 +168,7 @@ test_mode() {
   for r in $(seq 1 "$RUNS"); do
     stage test "$evid" "$r" paper_all $P/paper_all.ron
     stage test "$evid" "$r" drift_all $P/drift_all.ron
+    stage test "$evid" "$r" drift_prior_all $P/drift_prior_all.ron
   done
   for r in $(seq 1 "$OPT_RUNS"); do
     stage test "$evid" "$r" optimize $P/optimize.ron --set schedule.iterations=$OPT_ITERS

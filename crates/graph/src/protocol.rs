@@ -192,13 +192,15 @@ pub struct Contrast {
 }
 
 /// The two ablation contrasts, then the extra ones the report shows.
-pub const CONTRASTS: [Contrast; 6] = [
+pub const CONTRASTS: [Contrast; 8] = [
     Contrast { key: "kpt_seg_minus_kpt", a: "selfsup_kpt_seg", b: "selfsup_kpt" },
     Contrast { key: "all_minus_kpt_seg", a: "selfsup_all", b: "selfsup_kpt_seg" },
     Contrast { key: "all_minus_kpt", a: "selfsup_all", b: "selfsup_kpt" },
     Contrast { key: "all_minus_pretrained", a: "selfsup_all", b: "pretrained" },
     Contrast { key: "all_minus_optimization", a: "selfsup_all", b: "optimize" },
     Contrast { key: "all_minus_paper_all", a: "selfsup_all", b: "paper_all" },
+    Contrast { key: "beyond_minus_all", a: "drift_prior_all", b: "selfsup_all" },
+    Contrast { key: "prior_minus_anchor_only", a: "drift_prior_all", b: "drift_all" },
 ];
 
 /// Everything the results file holds.

@@ -225,6 +225,65 @@ impl Regressor {
         Ok(net)
     }
 
+    /// The element-wise mean of several checkpoints of one configuration: every weight and
+    /// every BatchNorm running statistic averaged over the files (Polyak averaging of the
+    /// checkpoints a training run kept), with a fresh optimiser. The configuration is the first
+    /// file's; a later file of another configuration is an error naming it, as is an empty list.
+    /// The sums are taken in f64, whose rounding is far below f32's.
+    ///
+    /// ```
+    /// use mocap_net::{NetConfig, Preset, Regressor};
+    ///
+    /// let dir = std::env::temp_dir();
+    /// let (a, b) = (dir.join(format!("avg-a-{}.st", std::process::id())), dir.join(format!("avg-b-{}.st", std::process::id())));
+    /// Regressor::new(NetConfig::new(Preset::Tiny))?.save(&a)?;
+    /// Regressor::new(NetConfig { seed: 2, ..NetConfig::new(Preset::Tiny) })?.save(&b)?;
+    /// let mean = Regressor::average(&[&a, &b])?;
+    /// assert_eq!(mean.config().preset, Preset::Tiny);
+    /// # std::fs::remove_file(&a).ok(); std::fs::remove_file(&b).ok();
+    /// # Ok::<(), mocap_net::NetError>(())
+    /// ```
+    pub fn average<P: AsRef<Path>>(paths: &[P]) -> Result<Self, NetError> {
+        let Some(first) = paths.first() else {
+            return Err(NetError::Config {
+                field: "checkpoints",
+                message: "averaging needs at least one checkpoint file".into(),
+            });
+        };
+        let mut net = Regressor::load(first)?;
+        let mut params: Vec<Vec<f64>> = net
+            .params()
+            .iter()
+            .map(|(_, p)| p.values().iter().map(|&x| x as f64).collect())
+            .collect();
+        let mut bufs: Vec<Vec<f64>> =
+            net.buffers().iter().map(|(_, b)| b.iter().map(|&x| x as f64).collect()).collect();
+        for path in &paths[1..] {
+            let path = path.as_ref();
+            let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+            net.check_config(path, &bytes)?;
+            let mut other = Regressor::new(config_of(path, &bytes)?)
+                .map_err(|e| ck_err(path, format!("config: {e}")))?;
+            other.fill_from(path, &bytes, false)?;
+            for (sum, (_, p)) in params.iter_mut().zip(other.params()) {
+                sum.iter_mut().zip(p.values()).for_each(|(s, &x)| *s += x as f64);
+            }
+            for (sum, (_, b)) in bufs.iter_mut().zip(other.buffers()) {
+                sum.iter_mut().zip(b).for_each(|(s, &x)| *s += x as f64);
+            }
+        }
+        let n = paths.len() as f64;
+        let mean = |sum: &[f64]| -> Vec<f32> { sum.iter().map(|&s| (s / n) as f32).collect() };
+        for ((_, p), sum) in net.params_mut().into_iter().zip(&params) {
+            p.set(&mean(sum));
+        }
+        for ((_, b), sum) in net.buffers_mut().into_iter().zip(&bufs) {
+            *b = mean(sum);
+        }
+        net.reset_optimizer();
+        Ok(net)
+    }
+
     /// Loads a checkpoint's weights into this network and resets the optimiser. Its
     /// configuration (preset, input, output scaling) must equal this network's; otherwise a
     /// clear error, nothing changed.

@@ -159,3 +159,81 @@ fn malformed_files_are_errors() {
     std::fs::write(&cut, &full[..full.len() / 2]).unwrap();
     assert!(Regressor::load(&cut).is_err());
 }
+
+/// Every tensor of a checkpoint file, by name.
+fn tensors(path: &std::path::Path) -> std::collections::BTreeMap<String, Vec<f32>> {
+    let bytes = std::fs::read(path).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    st.tensors()
+        .into_iter()
+        .map(|(name, t)| {
+            let v = t
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            (name, v)
+        })
+        .collect()
+}
+
+#[test]
+fn averaged_checkpoints_hold_the_mean_of_every_weight_and_running_statistic() {
+    let cfg = tiny_cfg();
+    let imgs = images(&cfg, 4);
+    let d = dir("average");
+    let mut paths = Vec::new();
+    for (k, seed) in [3u64, 5, 8].into_iter().enumerate() {
+        // Different initialisations and a few steps each: weights and BatchNorm statistics differ.
+        let mut net = Regressor::new(NetConfig { seed, ..cfg }).unwrap();
+        let targets = vec![Prediction::zeros(400.0 + 50.0 * k as f32); 4];
+        for _ in 0..2 {
+            let adam = AdamConfig::default();
+            net.supervised_step(&imgs, &targets, &SupervisionWeights::default(), &adam).unwrap();
+        }
+        let path = d.join(format!("n{k}.safetensors"));
+        net.save(&path).unwrap();
+        paths.push(path);
+    }
+    let mean = Regressor::average(&paths).unwrap();
+    assert_eq!(mean.adam_step(), 0, "the average starts a fresh optimiser");
+    let out = d.join("mean.safetensors");
+    mean.save(&out).unwrap();
+    let inputs: Vec<_> = paths.iter().map(|p| tensors(p)).collect();
+    let got = tensors(&out);
+    assert_eq!(got.len(), inputs[0].len());
+    let mut moved = 0;
+    for (name, v) in &got {
+        for (i, &x) in v.iter().enumerate() {
+            let xs: Vec<f64> = inputs.iter().map(|t| t[name][i] as f64).collect();
+            let want = (xs.iter().sum::<f64>() / 3.0) as f32;
+            assert_eq!(x.to_bits(), want.to_bits(), "{name}[{i}]: {x} vs {want}");
+            moved += usize::from(xs[0] != xs[1]);
+        }
+    }
+    assert!(
+        moved > 1000,
+        "the inputs barely differ ({moved} values): the test would not see a wrong mean"
+    );
+    assert!(got.keys().any(|k| k.contains("running_var")), "{:?}", got.keys().collect::<Vec<_>>());
+    // One file averages to itself, bit for bit.
+    let one = Regressor::average(&paths[..1]).unwrap();
+    let a = Regressor::load(&paths[0]).unwrap();
+    assert_eq!(bits(&one.infer_raw(&imgs).unwrap()), bits(&a.infer_raw(&imgs).unwrap()));
+}
+
+#[test]
+fn averaging_nothing_or_different_networks_is_a_clear_error() {
+    let none: [&std::path::Path; 0] = [];
+    let msg = Regressor::average(&none).unwrap_err().to_string();
+    assert!(msg.contains("at least one checkpoint"), "{msg}");
+    let d = dir("average_wrong");
+    let tiny = d.join("tiny.safetensors");
+    Regressor::new(tiny_cfg()).unwrap().save(&tiny).unwrap();
+    let other = d.join("other_input.safetensors");
+    let mut cfg = tiny_cfg();
+    cfg.input.heatmaps = 5;
+    Regressor::new(cfg).unwrap().save(&other).unwrap();
+    let msg = Regressor::average(&[&tiny, &other]).unwrap_err().to_string();
+    assert!(msg.contains("other_input.safetensors") && msg.contains("differ"), "{msg}");
+}

@@ -1,5 +1,6 @@
 //! `graph-run PIPELINE --out DIR`: validates a pipeline (or a suite of pipelines) and runs it.
 //! `graph-run merge DIR` combines the shards of runs made with `--shard K/N`.
+//! `graph-run average --out FILE CHECKPOINT...` writes the mean of a training run's checkpoints.
 
 use anyhow::{Context, Result};
 use clap::Parser;
@@ -60,6 +61,21 @@ struct Args {
     train_only: bool,
 }
 
+/// `graph-run average --out FILE CHECKPOINT...`: the element-wise mean of several checkpoints
+/// of one network (weights and BatchNorm running statistics; `Regressor::average`), e.g. the
+/// last checkpoints a Train schedule kept with `keep_checkpoints: true`. A pipeline reads the
+/// result like any checkpoint (`--set net.checkpoint="FILE"`).
+#[derive(Parser, Debug)]
+#[command(name = "graph-run average")]
+struct AverageArgs {
+    /// The averaged checkpoint to write (atomically).
+    #[arg(long)]
+    out: PathBuf,
+    /// The checkpoints to average (one configuration).
+    #[arg(required = true)]
+    checkpoints: Vec<PathBuf>,
+}
+
 /// `graph-run merge DIR`.
 #[derive(Parser, Debug)]
 #[command(name = "graph-run merge")]
@@ -83,6 +99,10 @@ fn run() -> Result<()> {
     if std::env::args_os().nth(1).is_some_and(|a| a == "merge") {
         let args = std::iter::once("graph-run merge".into()).chain(std::env::args_os().skip(2));
         return merge(MergeArgs::parse_from(args));
+    }
+    if std::env::args_os().nth(1).is_some_and(|a| a == "average") {
+        let args = std::iter::once("graph-run average".into()).chain(std::env::args_os().skip(2));
+        return average(AverageArgs::parse_from(args));
     }
     let args = Args::parse();
     if args.kinds {
@@ -215,6 +235,15 @@ fn run() -> Result<()> {
             args.out.display()
         ),
     }
+    Ok(())
+}
+
+/// `graph-run average`: writes the mean of the checkpoints.
+fn average(args: AverageArgs) -> Result<()> {
+    let mean = mocap_net::Regressor::average(&args.checkpoints)
+        .with_context(|| format!("averaging {} checkpoints", args.checkpoints.len()))?;
+    mean.save(&args.out)?;
+    println!("{}: the mean of {} checkpoints", args.out.display(), args.checkpoints.len());
     Ok(())
 }
 
