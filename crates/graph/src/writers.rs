@@ -353,8 +353,13 @@ struct PlotLook {
     caption: u32,
 }
 
-/// Draws `curves` (a band where a point's `lo < hi`; a reference curve dashed) and writes the
-/// PNG; nothing is written when no point is finite.
+/// Height of one legend row, pixels: the legend is a strip below the chart, one row per curve,
+/// so it never covers a curve or a band however many there are.
+const LEGEND_ROW: u32 = 20;
+
+/// Draws `curves` (a band where a point's `lo < hi`; a reference curve dashed) above their
+/// legend and writes the PNG (`look.size` is the chart's; the legend strip adds one
+/// [`LEGEND_ROW`] per curve and a margin); nothing is written when no point is finite.
 fn draw_plot(
     path: &Path,
     title: &str,
@@ -366,7 +371,9 @@ fn draw_plot(
         path: path.to_path_buf(),
         message: e.to_string(),
     };
+    use plotters::element::DashedPathElement;
     use plotters::prelude::*;
+    use plotters::style::text_anchor::{HPos, Pos, VPos};
     let ok = |p: &&(f64, f64, f64, f64)| p.0.is_finite() && p.2.is_finite() && p.3.is_finite();
     let finite: Vec<(f64, f64, f64, f64)> =
         curves.iter().flat_map(|c| c.points.iter().filter(ok).copied()).collect();
@@ -382,12 +389,14 @@ fn draw_plot(
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| GraphError::io("creating", dir, e))?;
     }
-    let (w, h) = look.size;
+    let (w, chart_h) = look.size;
+    let h = chart_h + LEGEND_ROW * curves.len() as u32 + 8;
     let mut buf = vec![0u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| fail(&e))?;
-        let mut chart = ChartBuilder::on(&root)
+        let (upper, legend_area) = root.split_vertically(chart_h);
+        let mut chart = ChartBuilder::on(&upper)
             .caption(title, ("sans-serif", look.caption))
             .margin(12)
             .x_label_area_size(40)
@@ -407,28 +416,33 @@ fn draw_plot(
             }
             let style = color.stroke_width(if c.reference { 1 } else { 2 });
             let line: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
-            let legend =
-                move |(x, y): (i32, i32)| PathElement::new(vec![(x, y), (x + 20, y)], style);
             if c.reference {
                 chart
                     .draw_series(DashedLineSeries::new(line, 8, 6, style))
-                    .map_err(|e| fail(&e))?
-                    .label(c.label.clone())
-                    .legend(legend);
+                    .map_err(|e| fail(&e))?;
             } else {
-                chart
-                    .draw_series(LineSeries::new(line, style))
-                    .map_err(|e| fail(&e))?
-                    .label(c.label.clone())
-                    .legend(legend);
+                chart.draw_series(LineSeries::new(line, style)).map_err(|e| fail(&e))?;
             }
+            // The curve's legend row: a line sample (dashed for a reference) and the label.
+            let y = (i as u32 * LEGEND_ROW + LEGEND_ROW / 2) as i32 + 4;
+            let (x0, x1) = (72, 102);
+            if c.reference {
+                legend_area
+                    .draw(&DashedPathElement::new(vec![(x0, y), (x1, y)], 6, 4, style))
+                    .map_err(|e| fail(&e))?;
+            } else {
+                legend_area
+                    .draw(&PathElement::new(vec![(x0, y), (x1, y)], style))
+                    .map_err(|e| fail(&e))?;
+            }
+            let text = ("sans-serif", 14)
+                .into_font()
+                .color(&BLACK)
+                .pos(Pos::new(HPos::Left, VPos::Center));
+            legend_area
+                .draw(&Text::new(c.label.clone(), (x1 + 10, y), text))
+                .map_err(|e| fail(&e))?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| fail(&e))?;
         root.present().map_err(|e| fail(&e))?;
     }
     let img =
@@ -454,7 +468,8 @@ mod tests {
         let pts = [(0.0, 3.0), (1.0, 2.0), (2.0, 2.5), (3.0, f64::NAN)];
         let line = Curve { label: "a".into(), points: pts.to_vec() };
         plot(&dir.join("line.png"), "t", "mm", std::slice::from_ref(&line)).unwrap();
-        assert_eq!(image(&dir.join("line.png")).dimensions(), (800, 500));
+        // The chart's size plus a legend strip of one row per curve below it.
+        assert_eq!(image(&dir.join("line.png")).dimensions(), (800, 500 + LEGEND_ROW + 8));
         // Nothing finite: no file.
         let none = Curve { label: "n".into(), points: vec![(0.0, f64::NAN)] };
         plot(&dir.join("none.png"), "t", "mm", &[none]).unwrap();
@@ -470,9 +485,25 @@ mod tests {
         plot_bands(&thin, "t", "mm", &[band(0.0)]).unwrap();
         plot_bands(&wide, "t", "mm", &[band(0.5)]).unwrap();
         let (thin, wide) = (image(&thin), image(&wide));
-        assert_eq!(thin.dimensions(), (900, 560));
+        assert_eq!(thin.dimensions(), (900, 560 + LEGEND_ROW + 8));
         let white = |img: &RgbImage| img.pixels().filter(|p| p.0 == [255, 255, 255]).count();
         assert!(white(&wide) + 1000 < white(&thin), "{} vs {}", white(&wide), white(&thin));
+        // The legend strip holds the curve's sample and label, and nothing else reaches it.
+        let ink = |img: &RgbImage, rows: std::ops::Range<u32>| {
+            rows.flat_map(|y| (0..img.width()).map(move |x| (x, y)))
+                .filter(|&(x, y)| img.get_pixel(x, y).0 != [255, 255, 255])
+                .count()
+        };
+        assert!(ink(&wide, 560..560 + LEGEND_ROW + 8) > 20, "no legend below the chart");
+        let many: Vec<BandCurve> =
+            (0..5).map(|k| BandCurve { label: format!("curve {k}"), ..band(0.5) }).collect();
+        let five = dir.join("five.png");
+        plot_bands(&five, "t", "mm", &many).unwrap();
+        let five = image(&five);
+        assert_eq!(five.dimensions(), (900, 560 + 5 * LEGEND_ROW + 8));
+        // No legend inside the chart: five copies of the curve ink the chart's pixels exactly
+        // where one does (a legend box inside it would ink more).
+        assert_eq!(ink(&five, 0..560), ink(&wide, 0..560), "a legend is drawn inside the chart");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
