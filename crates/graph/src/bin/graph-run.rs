@@ -11,7 +11,8 @@ use tracing_subscriber::prelude::*;
 /// Runs a RON pipeline (or a `Suite` of pipelines) and writes everything under `--out`.
 ///
 /// `graph-run merge DIR` combines the shards `DIR/shard-K-of-N/` of a run made with
-/// `--shard K/N` into what the unsharded run writes at `DIR`.
+/// `--shard K/N` into what the unsharded run writes at `DIR`; `graph-run average --out FILE
+/// CHECKPOINT...` writes the mean of a training run's kept checkpoints.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
