@@ -258,13 +258,11 @@ impl Regressor {
             .collect();
         let mut bufs: Vec<Vec<f64>> =
             net.buffers().iter().map(|(_, b)| b.iter().map(|&x| x as f64).collect()).collect();
+        // One network of the first file's configuration reads every later file in turn
+        // (`load_weights` refuses a file of another configuration, naming it).
+        let mut other = Regressor::new(*net.config())?;
         for path in &paths[1..] {
-            let path = path.as_ref();
-            let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-            net.check_config(path, &bytes)?;
-            let mut other = Regressor::new(config_of(path, &bytes)?)
-                .map_err(|e| ck_err(path, format!("config: {e}")))?;
-            other.fill_from(path, &bytes, false)?;
+            other.load_weights(path)?;
             for (sum, (_, p)) in params.iter_mut().zip(other.params()) {
                 sum.iter_mut().zip(p.values()).for_each(|(s, &x)| *s += x as f64);
             }
