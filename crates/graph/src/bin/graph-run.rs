@@ -97,12 +97,10 @@ fn main() {
 }
 
 fn run() -> Result<()> {
-    if std::env::args_os().nth(1).is_some_and(|a| a == "merge") {
-        let args = std::iter::once("graph-run merge".into()).chain(std::env::args_os().skip(2));
+    if let Some(args) = subcommand_args("merge") {
         return merge(MergeArgs::parse_from(args));
     }
-    if std::env::args_os().nth(1).is_some_and(|a| a == "average") {
-        let args = std::iter::once("graph-run average".into()).chain(std::env::args_os().skip(2));
+    if let Some(args) = subcommand_args("average") {
         return average(AverageArgs::parse_from(args));
     }
     let args = Args::parse();
@@ -237,6 +235,14 @@ fn run() -> Result<()> {
         ),
     }
     Ok(())
+}
+
+/// When the first argument is `name`, the arguments as that subcommand's parser takes them
+/// (its name as the program name, then the rest).
+fn subcommand_args(name: &str) -> Option<impl Iterator<Item = std::ffi::OsString>> {
+    std::env::args_os().nth(1).is_some_and(|a| a == name).then(|| {
+        std::iter::once(format!("graph-run {name}").into()).chain(std::env::args_os().skip(2))
+    })
 }
 
 /// `graph-run average`: writes the mean of the checkpoints.
