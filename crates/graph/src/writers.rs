@@ -416,24 +416,20 @@ fn draw_plot(
             }
             let style = color.stroke_width(if c.reference { 1 } else { 2 });
             let line: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
+            // The curve, and its legend row's line sample (dashed for a reference).
+            let y = (i as u32 * LEGEND_ROW + LEGEND_ROW / 2) as i32 + 4;
+            let (x0, x1) = (72, 102);
+            let sample = vec![(x0, y), (x1, y)];
             if c.reference {
                 chart
                     .draw_series(DashedLineSeries::new(line, 8, 6, style))
                     .map_err(|e| fail(&e))?;
+                legend_area
+                    .draw(&DashedPathElement::new(sample, 6, 4, style))
+                    .map_err(|e| fail(&e))?;
             } else {
                 chart.draw_series(LineSeries::new(line, style)).map_err(|e| fail(&e))?;
-            }
-            // The curve's legend row: a line sample (dashed for a reference) and the label.
-            let y = (i as u32 * LEGEND_ROW + LEGEND_ROW / 2) as i32 + 4;
-            let (x0, x1) = (72, 102);
-            if c.reference {
-                legend_area
-                    .draw(&DashedPathElement::new(vec![(x0, y), (x1, y)], 6, 4, style))
-                    .map_err(|e| fail(&e))?;
-            } else {
-                legend_area
-                    .draw(&PathElement::new(vec![(x0, y), (x1, y)], style))
-                    .map_err(|e| fail(&e))?;
+                legend_area.draw(&PathElement::new(sample, style)).map_err(|e| fail(&e))?;
             }
             let text = ("sans-serif", 14)
                 .into_font()
