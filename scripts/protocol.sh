@@ -24,7 +24,7 @@
 # Every stage persists in its folder; a rerun skips the stages whose summary.json exists, so an
 # interrupted protocol continues where it stopped. Environment: OUT (default
 # out/protocol/SIZE), BIN / REPORT (the graph-run / protocol-report binaries), PRETRAIN_ROOT,
-# RUNS (number of runs, default 3), VAL_RUNS (validation runs, default 1), JOBS (1: one
+# RUNS (number of runs; default 5 at medium, 3 otherwise), VAL_RUNS (validation runs, default 1), JOBS (1: one
 # process at a time; default 2: the two evidence modes side by side), ONLY (validate: an
 # extended regular expression; only the candidates whose name matches run, e.g. ONLY='_sgd_').
 set -euo pipefail
@@ -43,7 +43,7 @@ P=pipelines/protocol
 # first OPT_RUNS runs only: compute goes to more runs of the self-supervised rows.
 case $SIZE in
   small) RUNS=${RUNS:-3} PRE_SEQS=200 PRE_FRAMES=10 PRE_EPOCHS=12 SEQS=4 VAL_SEQS=4 FRAMES=12 OPT_RUNS=1 OPT_ITERS=150 ;;
-  medium) RUNS=${RUNS:-3} PRE_STREAM=1 SEQS=8 VAL_SEQS=4 FRAMES=12 OPT_RUNS=1 OPT_ITERS=150 ;;
+  medium) RUNS=${RUNS:-5} PRE_STREAM=1 SEQS=8 VAL_SEQS=4 FRAMES=12 OPT_RUNS=1 OPT_ITERS=150 ;;
   full) RUNS=${RUNS:-3} PRE_STREAM=1 SEQS=20 VAL_SEQS=10 FRAMES=30 OPT_RUNS=3 OPT_ITERS=300 ;;
   *) echo "protocol: unknown size $SIZE (small, medium or full)" >&2; exit 2 ;;
 esac
