@@ -24,9 +24,10 @@
 # Every stage persists in its folder; a rerun skips the stages whose summary.json exists, so an
 # interrupted protocol continues where it stopped. Environment: OUT (default
 # out/protocol/SIZE), BIN / REPORT (the graph-run / protocol-report binaries), PRETRAIN_ROOT,
-# RUNS (number of runs; default 5 at medium, 3 otherwise), VAL_RUNS (validation runs, default 1), JOBS (1: one
-# process at a time; default 2: the two evidence modes side by side), ONLY (validate: an
-# extended regular expression; only the candidates whose name matches run, e.g. ONLY='_sgd_').
+# RUNS (number of runs; default 5 at medium, 3 otherwise), VAL_RUNS (validation runs, default
+# 1), JOBS (1: one process at a time; default 2: the two evidence modes side by side), ONLY
+# (validate: an extended regular expression; only the candidates whose name matches run, e.g.
+# ONLY='_sgd_').
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SIZE=${1:-small}
