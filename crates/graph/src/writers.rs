@@ -404,6 +404,8 @@ fn draw_plot(
             .build_cartesian_2d(xmin..xmax, (ymin - pad)..(ymax + pad))
             .map_err(|e| fail(&e))?;
         chart.configure_mesh().x_desc("iteration").y_desc(y_label).draw().map_err(|e| fail(&e))?;
+        let label_style =
+            ("sans-serif", 14).into_font().color(&BLACK).pos(Pos::new(HPos::Left, VPos::Center));
         for (i, c) in curves.iter().enumerate() {
             let color = Palette99::pick(i).to_rgba();
             let pts: Vec<(f64, f64, f64, f64)> = c.points.iter().filter(ok).copied().collect();
@@ -431,12 +433,8 @@ fn draw_plot(
                 chart.draw_series(LineSeries::new(line, style)).map_err(|e| fail(&e))?;
                 legend_area.draw(&PathElement::new(sample, style)).map_err(|e| fail(&e))?;
             }
-            let text = ("sans-serif", 14)
-                .into_font()
-                .color(&BLACK)
-                .pos(Pos::new(HPos::Left, VPos::Center));
             legend_area
-                .draw(&Text::new(c.label.clone(), (x1 + 10, y), text))
+                .draw(&Text::new(c.label.clone(), (x1 + 10, y), label_style.clone()))
                 .map_err(|e| fail(&e))?;
         }
         root.present().map_err(|e| fail(&e))?;
